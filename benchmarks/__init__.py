@@ -1,0 +1,1 @@
+"""Timing-budget benchmarks (`vpigeon bench`); not part of `make test`."""

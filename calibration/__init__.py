@@ -1,0 +1,1 @@
+"""Display geometry, gamma/luminance and photodiode-measured latency calibration."""

@@ -1,0 +1,1 @@
+"""Host library, protocol and firmware source for the sync-pulse / photodiode microcontroller."""

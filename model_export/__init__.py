@@ -1,0 +1,1 @@
+"""Offline side: mocap import, synthetic pigeon, CRBM training, evaluation and ONNX export."""

@@ -1,0 +1,45 @@
+"""Shared pytest fixtures and the component-requirement rule.
+
+Rule: a test that needs a system component (Mesa EGL, avr-gcc, simavr,
+systemd-analyze, ...) calls :func:`require`. Outside CI a missing component
+skips the test with a message saying what to install; in CI (``CI=true``) it
+fails, because ``.ci/run`` is supposed to have installed it.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+DATA_DIR = Path(__file__).parent / "data"
+SAMPLE_BVH = DATA_DIR / "blender-rig-walk-24fps.bvh"
+SAMPLE_BVH_SEGMENTS = "body=pelvis,head=face,left_foot=foot.L,right_foot=foot.R"
+
+
+def in_ci() -> bool:
+    return os.environ.get("CI", "").lower() in ("1", "true", "yes")
+
+
+def require(component: str, available: bool, install: str) -> None:
+    """Skip (locally) or fail (in CI) when ``component`` is not available."""
+    if available:
+        return
+    message = f"needs {component}; install it with: {install}"
+    if in_ci():
+        pytest.fail(f"CI: {message}", pytrace=False)
+    pytest.skip(message)
+
+
+def require_program(program: str, install: str) -> str:
+    """Return the path of ``program`` or skip/fail per :func:`require`."""
+    path = shutil.which(program)
+    require(program, path is not None, install)
+    return path  # type: ignore[return-value]
+
+
+@pytest.fixture
+def sample_bvh() -> Path:
+    return SAMPLE_BVH

@@ -1,0 +1,42 @@
+"""Packaging rules from the foundation issue."""
+
+import subprocess
+import sys
+
+import vpigeon
+from vpigeon import cli
+
+
+def test_cli_lists_commands(capsys):
+    assert cli.main([]) == 0
+    out = capsys.readouterr().out
+    for name in cli.COMMANDS:
+        assert name in out
+
+
+def test_unknown_command_exits_2(capsys):
+    assert cli.main(["no-such-command"]) == 2
+    assert "unknown command" in capsys.readouterr().err
+
+
+def test_every_command_module_imports():
+    import importlib
+
+    for module, _ in cli.COMMANDS.values():
+        assert hasattr(importlib.import_module(module), "main"), module
+
+
+def test_controller_never_imports_model_export():
+    """Importing every controller module must not pull in the training code."""
+    code = (
+        "import pkgutil, importlib, sys, controller\n"
+        "for m in pkgutil.walk_packages(controller.__path__, 'controller.'):\n"
+        "    importlib.import_module(m.name)\n"
+        "bad = [m for m in sys.modules if m == 'model_export' or m.startswith('model_export.')]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_version_string():
+    assert vpigeon.__version__.count(".") == 2
