@@ -1,0 +1,251 @@
+"""The rig configuration: one TOML file per rig, loaded once into frozen dataclasses.
+
+:func:`load` reads the file, :func:`from_dict` validates a parsed table.
+Every problem raises :class:`vpigeon.errors.ConfigError` naming the dotted key
+(``display.refresh_hz``) and the file. Unknown keys are errors (typos must
+not pass silently), except inside ``[calibration]``, which is left open for
+the calibration part: its keys other than ``file`` and ``allow_mismatch``
+are kept verbatim in ``CalibrationConfig.extra``.
+
+Relative paths are resolved against the directory of the config file. The
+documented example is ``docs/example-rig.toml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+from vpigeon.errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+DEFAULT_BUNDLE = Path(__file__).parent / "default_bundle"
+MODES = ("generate", "playback", "hold", "blank")
+
+
+@dataclasses.dataclass(frozen=True)
+class DisplayConfig:
+    refresh_hz: float = 120.0
+    width_px: int = 1280
+    height_px: int = 720
+    target: str = "headless"  # "headless" | "window"
+    monitor: str = ""  # window target: monitor name or index ("" = primary)
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    background: tuple[float, float, float] = (0.55, 0.6, 0.55)
+    photodiode_size_px: int = 40
+    photodiode_corner: str = "bottom-right"
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    bundle: Path = DEFAULT_BUNDLE
+    threads: int = 1
+    fps: float = 0.0  # 0 = take the bundle's fps
+
+
+@dataclasses.dataclass(frozen=True)
+class SyncConfig:
+    url: str = "sim://"
+    display_latency_ms: float = 0.0  # expected photodiode delay, used to join edges to frames
+
+
+@dataclasses.dataclass(frozen=True)
+class SessionConfig:
+    log_dir: Path = Path("sessions")
+    flush_interval_s: float = 0.25
+    autostart: bool = True
+    mode: str = "generate"
+    seed: int = 0
+    trial: Path | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class ArenaConfig:
+    shape: str = "circle"  # "circle" | "rectangle"
+    center_mm: tuple[float, float] = (0.0, 0.0)
+    radius_mm: float = 600.0  # circle
+    size_mm: tuple[float, float] = (1200.0, 800.0)  # rectangle (x, y)
+    margin_mm: float = 150.0
+    max_turn_deg_per_s: float = 120.0
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    drop_threshold: float = 0.5  # fraction of a period
+    spin_us: int = 300
+    ring_records: int = 8192
+
+
+@dataclasses.dataclass(frozen=True)
+class RealtimeConfig:
+    fifo_priority: int = 0
+    cpu: int = -1
+    mlockall: bool = False
+    gc_freeze: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlConfig:
+    socket: Path = Path("vpigeon.sock")
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibrationConfig:
+    file: Path | None = None
+    allow_mismatch: bool = False
+    extra: dict = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class RigConfig:
+    display: DisplayConfig = DisplayConfig()
+    render: RenderConfig = RenderConfig()
+    model: ModelConfig = ModelConfig()
+    sync: SyncConfig = SyncConfig()
+    session: SessionConfig = SessionConfig()
+    arena: ArenaConfig = ArenaConfig()
+    loop: LoopConfig = LoopConfig()
+    realtime: RealtimeConfig = RealtimeConfig()
+    control: ControlConfig = ControlConfig()
+    calibration: CalibrationConfig = CalibrationConfig()
+    source: str = "<defaults>"
+
+    def as_dict(self) -> dict:
+        """JSON-ready resolved config (for the session metadata)."""
+        return _jsonable(dataclasses.asdict(self))
+
+
+_SECTIONS = {f.name: f.type for f in dataclasses.fields(RigConfig) if f.name != "source"}
+_CHECKS = {
+    "display.refresh_hz": lambda v: 1 <= v <= 1000,
+    "display.width_px": lambda v: 16 <= v <= 16384,
+    "display.height_px": lambda v: 16 <= v <= 16384,
+    "display.target": lambda v: v in ("headless", "window"),
+    "render.background": lambda v: all(0 <= c <= 1 for c in v),
+    "render.photodiode_size_px": lambda v: 0 <= v <= 1000,
+    "render.photodiode_corner": lambda v: v in ("top-left", "top-right", "bottom-left", "bottom-right"),
+    "model.threads": lambda v: 1 <= v <= 64,
+    "model.fps": lambda v: v == 0 or 1 <= v <= 1000,
+    "sync.url": lambda v: "://" in v or v.startswith("/"),
+    "sync.display_latency_ms": lambda v: 0 <= v <= 1000,
+    "session.flush_interval_s": lambda v: 0.01 <= v <= 0.5,
+    "session.mode": lambda v: v in MODES,
+    "session.seed": lambda v: 0 <= v < 2**63,
+    "arena.shape": lambda v: v in ("circle", "rectangle"),
+    "arena.radius_mm": lambda v: v > 0,
+    "arena.size_mm": lambda v: all(c > 0 for c in v),
+    "arena.margin_mm": lambda v: v >= 0,
+    "arena.max_turn_deg_per_s": lambda v: v >= 0,
+    "loop.drop_threshold": lambda v: 0 < v <= 1,
+    "loop.spin_us": lambda v: 0 <= v <= 10_000,
+    "loop.ring_records": lambda v: 64 <= v <= 1_000_000,
+    "realtime.fifo_priority": lambda v: 0 <= v <= 99,
+    "realtime.cpu": lambda v: v >= -1,
+}
+
+
+def load(path: str | Path) -> RigConfig:
+    """Read and validate a rig TOML file."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            table = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found",
+                          hint="pass --config with an existing file (see docs/example-rig.toml)") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    return from_dict(table, base_dir=path.parent, source=str(path))
+
+
+def from_dict(table: dict, base_dir: str | Path = ".", source: str = "<dict>") -> RigConfig:
+    """Validate a parsed TOML table; relative paths resolve against ``base_dir``."""
+    base_dir = Path(base_dir)
+    for name in table:
+        if name not in _SECTIONS:
+            raise ConfigError(f"{source}: unknown section [{name}] (known: {', '.join(_SECTIONS)})")
+    sections = {}
+    for name, cls in _SECTIONS.items():
+        raw = table.get(name, {})
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{source}: key {name} must be a table [{name}]")
+        sections[name] = _section(name, globals()[cls] if isinstance(cls, str) else cls, raw,
+                                  base_dir, source)
+    return RigConfig(**sections, source=source)
+
+
+def _section(name: str, cls: type, raw: dict, base_dir: Path, source: str):
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    values: dict[str, Any] = {}
+    extra = {}
+    for key, value in raw.items():
+        if key not in fields or key == "extra":
+            if name == "calibration":
+                extra[key] = value
+                continue
+            raise ConfigError(f"{source}: unknown key {name}.{key} (known: {', '.join(fields)})")
+        values[key] = _convert(f"{name}.{key}", fields[key], value, base_dir, source)
+    if name == "calibration":
+        values["extra"] = extra
+    return cls(**values)
+
+
+def _convert(key: str, field: dataclasses.Field, value: Any, base_dir: Path, source: str):
+    default = field.default if field.default is not dataclasses.MISSING else None
+    typ = str(field.type)
+    try:
+        if "Path" in typ:
+            if value == "" and default is None:
+                return None
+            if not isinstance(value, str):
+                raise TypeError("a path string")
+            path = Path(value).expanduser()
+            return path if path.is_absolute() else (base_dir / path).resolve()
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise TypeError("true or false")
+            out = value
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError("an integer")
+            out = value
+        elif isinstance(default, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError("a number")
+            out = float(value)
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                raise TypeError("a string")
+            out = value
+        elif isinstance(default, tuple):
+            if not isinstance(value, list) or len(value) != len(default) or not all(
+                    isinstance(c, (int, float)) and not isinstance(c, bool) for c in value):
+                raise TypeError(f"a list of {len(default)} numbers")
+            out = tuple(float(c) for c in value)
+        else:  # pragma: no cover
+            out = value
+    except TypeError as exc:
+        raise ConfigError(f"{source}: key {key} must be {exc}, got {value!r}") from None
+    check = _CHECKS.get(key)
+    if check is not None and not check(out):
+        raise ConfigError(f"{source}: key {key} has an invalid value {value!r}")
+    return out
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj

@@ -1,0 +1,71 @@
+"""The frame schedule: absolute deadlines ``t0 + k * T`` that never slip.
+
+The period is kept as an exact fraction of a second (``Fraction(1, 120)``),
+so deadlines are integer ns computed from ``k`` alone and never accumulate
+rounding drift, whatever the run length.
+
+Skip-or-repeat policy (the rig **skips**): slot ``k`` is dropped when the
+loop is ready to start it more than ``drop_threshold * T`` after its
+deadline. A dropped slot is not rendered, presented or pulsed, but its
+content is still computed and logged (``dropped = 1``), so the content of
+every later frame is exactly what it would have been without the drop (the
+bird does not fall behind in time, it jumps like a video player that drops
+frames) and replay stays bit-exact. The previous image stays on screen for
+the dropped slot (a window repeats the last swap by itself); the schedule
+is never re-anchored.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+NS_PER_S = 1_000_000_000
+
+
+def exact_rate(rate_hz: float, max_denominator: int = 1001) -> Fraction:
+    """The rate as a fraction (``119.88`` -> ``120000/1001``)."""
+    if not rate_hz > 0:
+        raise ValueError(f"rate must be > 0 Hz, got {rate_hz!r}")
+    return Fraction(rate_hz).limit_denominator(max_denominator)
+
+
+class FrameSchedule:
+    """Absolute deadlines of display slots.
+
+    Parameters
+    ----------
+    t0_ns : int
+        Deadline of slot 0 (host monotonic ns).
+    rate_hz : float
+        Display refresh rate (Hz).
+    drop_threshold : float
+        Lateness, as a fraction of the period, beyond which a slot is dropped.
+    """
+
+    def __init__(self, t0_ns: int, rate_hz: float, drop_threshold: float = 0.5):
+        self.t0_ns = int(t0_ns)
+        rate = exact_rate(rate_hz)
+        self._num = NS_PER_S * rate.denominator  # deadline = t0 + k * num // den
+        self._den = rate.numerator
+        self.period_ns = NS_PER_S * rate.denominator // rate.numerator
+        self.threshold_ns = int(drop_threshold * self.period_ns)
+
+    def deadline_ns(self, k: int) -> int:
+        """Scheduled start of slot ``k`` (ns)."""
+        return self.t0_ns + k * self._num // self._den
+
+    def is_missed(self, k: int, now_ns: int) -> bool:
+        """True when slot ``k`` can no longer be shown at ``now_ns``."""
+        return now_ns > self.deadline_ns(k) + self.threshold_ns
+
+    def first_playable(self, k: int, now_ns: int) -> int:
+        """The first slot ``>= k`` that is not missed at ``now_ns``."""
+        if not self.is_missed(k, now_ns):
+            return k
+        # smallest j with t0 + j*num//den + thr >= now  (bisect-free closed form + fix-up)
+        j = max(k, ((now_ns - self.threshold_ns - self.t0_ns) * self._den) // self._num)
+        while self.is_missed(j, now_ns):
+            j += 1
+        while j > k and not self.is_missed(j - 1, now_ns):
+            j -= 1
+        return j
