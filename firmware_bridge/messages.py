@@ -1,0 +1,231 @@
+"""The messages of the sync-device protocol (PROTOCOL.md section 4).
+
+Every message is a frozen dataclass whose fields are exactly the body fields
+of the table in PROTOCOL.md, in wire order; ``struct`` formats give the byte
+layout (all little-endian). :func:`encode` makes a complete wire frame,
+:func:`decode_payload` parses a payload delivered by
+:class:`firmware_bridge.codec.FrameDecoder`.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import astuple, dataclass, fields
+from typing import ClassVar, NamedTuple, Union
+
+from firmware_bridge.codec import encode_frame
+from vpigeon.errors import DeviceError
+
+PROTO_VERSION = 1
+
+
+class MessageError(DeviceError):
+    """A payload has an unknown type, a wrong body length, or a field out of range."""
+
+    default_hint = "the device may run another protocol version; re-flash the firmware or update vpigeon"
+
+    def __init__(self, message: str, reason: str, hint: str | None = None):
+        super().__init__(message, hint)
+        self.reason = reason  # "unknown_type" | "bad_length" | "bad_field"
+
+
+@dataclass(frozen=True)
+class Hello:
+    TYPE: ClassVar[int] = 0x01
+    FORMAT: ClassVar[str] = "<"
+
+
+@dataclass(frozen=True)
+class Info:
+    TYPE: ClassVar[int] = 0x81
+    FORMAT: ClassVar[str] = "<BBBBIII"
+    proto_version: int
+    fw_major: int
+    fw_minor: int
+    fw_patch: int
+    device_id: int
+    cpu_hz: int
+    timestamp_hz: int
+
+
+@dataclass(frozen=True)
+class Pulse:
+    TYPE: ClassVar[int] = 0x02
+    FORMAT: ClassVar[str] = "<IH"
+    frame_id: int
+    width_us: int
+
+
+@dataclass(frozen=True)
+class Ack:
+    TYPE: ClassVar[int] = 0x82
+    FORMAT: ClassVar[str] = "<II"
+    frame_id: int
+    t_us: int
+
+
+@dataclass(frozen=True)
+class Ping:
+    TYPE: ClassVar[int] = 0x03
+    FORMAT: ClassVar[str] = "<I"
+    token: int
+
+
+@dataclass(frozen=True)
+class Pong:
+    TYPE: ClassVar[int] = 0x83
+    FORMAT: ClassVar[str] = "<III"
+    token: int
+    t_rx_us: int
+    t_tx_us: int
+
+
+@dataclass(frozen=True)
+class Photodiode:
+    TYPE: ClassVar[int] = 0x84
+    FORMAT: ClassVar[str] = "<BII"
+    edge: int
+    t_us: int
+    count: int
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    TYPE: ClassVar[int] = 0x85
+    FORMAT: ClassVar[str] = "<IBIIHH"
+    t_us: int
+    status: int
+    pulses: int
+    rx_frames: int
+    rx_errors: int
+    tx_dropped: int
+
+
+@dataclass(frozen=True)
+class Config:
+    TYPE: ClassVar[int] = 0x04
+    FORMAT: ClassVar[str] = "<HBBBHH"
+    pulse_width_us: int = 1000
+    polarity: int = 0
+    barcode_interval_s: int = 0
+    barcode_bit_ms: int = 10
+    heartbeat_ms: int = 1000
+    host_timeout_ms: int = 2000
+
+
+@dataclass(frozen=True)
+class ConfigAck:
+    TYPE: ClassVar[int] = 0x86
+    FORMAT: ClassVar[str] = "<HBBBHH"
+    pulse_width_us: int
+    polarity: int
+    barcode_interval_s: int
+    barcode_bit_ms: int
+    heartbeat_ms: int
+    host_timeout_ms: int
+
+
+@dataclass(frozen=True)
+class Stop:
+    TYPE: ClassVar[int] = 0x05
+    FORMAT: ClassVar[str] = "<"
+
+
+@dataclass(frozen=True)
+class Stopped:
+    TYPE: ClassVar[int] = 0x87
+    FORMAT: ClassVar[str] = "<I"
+    t_us: int
+
+
+@dataclass(frozen=True)
+class Error:
+    TYPE: ClassVar[int] = 0xEE
+    FORMAT: ClassVar[str] = "<BBB"
+    code: int
+    ref_type: int
+    ref_seq: int
+
+
+Message = Union[Hello, Info, Pulse, Ack, Ping, Pong, Photodiode, Heartbeat, Config, ConfigAck, Stop, Stopped, Error]
+
+#: protocol name (as in PROTOCOL.md and the vectors file) -> message class
+BY_NAME: dict[str, type] = {
+    "HELLO": Hello, "INFO": Info, "PULSE": Pulse, "ACK": Ack, "PING": Ping, "PONG": Pong,
+    "PHOTODIODE": Photodiode, "HEARTBEAT": Heartbeat, "CONFIG": Config, "CONFIG_ACK": ConfigAck,
+    "STOP": Stop, "STOPPED": Stopped, "ERROR": Error,
+}
+NAME_OF: dict[type, str] = {cls: name for name, cls in BY_NAME.items()}
+BY_TYPE: dict[int, type] = {cls.TYPE: cls for cls in BY_NAME.values()}
+_STRUCTS: dict[int, struct.Struct] = {cls.TYPE: struct.Struct(cls.FORMAT) for cls in BY_NAME.values()}
+
+#: ERROR.code values
+ERROR_CODES = {1: "BAD_CRC", 2: "BAD_LENGTH", 3: "UNKNOWN_TYPE", 4: "BAD_ARG", 5: "BUSY", 6: "OVERRUN", 7: "NOT_CONFIGURED"}
+ERR_BAD_ARG, ERR_BUSY = 4, 5
+#: HEARTBEAT.status bits
+STATUS_CONFIGURED, STATUS_PULSE_ACTIVE, STATUS_BARCODE_ACTIVE = 0x01, 0x02, 0x04
+STATUS_STOPPED, STATUS_HOST_TIMEOUT, STATUS_RX_OVERRUN = 0x08, 0x10, 0x20
+
+
+class Decoded(NamedTuple):
+    """A received message and the sender's sequence number."""
+
+    seq: int
+    message: Message
+
+
+def is_host_to_device(msg_type: int) -> bool:
+    """True for types 0x01-0x7F (host -> device), False for 0x80-0xFF."""
+    return 0x01 <= msg_type <= 0x7F
+
+
+def body_size(msg_type: int) -> int:
+    """Body length in bytes of a known ``msg_type``."""
+    return _STRUCTS[msg_type].size
+
+
+def encode_payload(message: Message, seq: int) -> bytes:
+    """``type || seq || body`` of ``message`` (no CRC, no COBS).
+
+    Raises
+    ------
+    MessageError
+        When a field does not fit its wire type (``reason = "bad_field"``).
+    """
+    if not 0 <= seq <= 255:
+        raise MessageError(f"seq {seq} is outside 0..255", "bad_field")
+    try:
+        body = _STRUCTS[message.TYPE].pack(*astuple(message))
+    except struct.error as exc:
+        raise MessageError(f"{NAME_OF[type(message)]} field out of range: {exc} ({message})", "bad_field") from None
+    return bytes((message.TYPE, seq)) + body
+
+
+def encode(message: Message, seq: int) -> bytes:
+    """Complete wire frame of ``message`` with sequence number ``seq``, delimiter included."""
+    return encode_frame(encode_payload(message, seq))
+
+
+def decode_payload(payload: bytes) -> Decoded:
+    """Parse a CRC-checked payload into a :class:`Decoded` (seq, message).
+
+    Raises
+    ------
+    MessageError
+        ``reason = "unknown_type"`` or ``"bad_length"``.
+    """
+    msg_type = payload[0]
+    cls = BY_TYPE.get(msg_type)
+    if cls is None:
+        raise MessageError(f"unknown message type 0x{msg_type:02X}", "unknown_type")
+    st = _STRUCTS[msg_type]
+    if len(payload) - 2 != st.size:
+        raise MessageError(
+            f"{NAME_OF[cls]} body has {len(payload) - 2} bytes, expected {st.size}", "bad_length"
+        )
+    return Decoded(payload[1], cls(*st.unpack_from(payload, 2)))
+
+
+def field_names(cls: type) -> list[str]:
+    """Body field names of a message class, in wire order."""
+    return [f.name for f in fields(cls)]

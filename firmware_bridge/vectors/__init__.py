@@ -1,0 +1,1 @@
+"""Shared protocol test vectors (vectors.txt) and their generator."""
