@@ -204,8 +204,8 @@ def _convert(key: str, field: dataclasses.Field, value: Any, base_dir: Path, sou
     typ = str(field.type)
     try:
         if "Path" in typ:
-            if value == "" and default is None:
-                return None
+            if value == "":
+                return default  # "" = the default (None, or e.g. the bundled model)
             if not isinstance(value, str):
                 raise TypeError("a path string")
             path = Path(value).expanduser()

@@ -1,0 +1,168 @@
+"""Frame content: what the bird does in display slot k, independent of timing.
+
+:class:`ContentEngine` owns the modes (data, not flags: a mode is one of
+:data:`controller.records.MODE_CODES`), the body integrator, the arena and
+the display interpolation. Its output for slot ``k`` depends only on the
+bundle, the seed, ``k`` and the mode changes (with the slot they apply at),
+so :mod:`controller.replay` can regenerate a session from its log.
+
+Modes (each switch re-seeds the model history from the last ``N`` frames
+shown, so the hand-over is continuous):
+
+- ``generate``: ``RuntimeModel.step_generate``; ``reset(seed, history)`` at the
+  switch (``history=None`` at session start: the bundle's seed history).
+- ``playback``: the trial's frames in order, looping; dims the trial lacks are
+  filled in by ``RuntimeModel.step_fillin`` (called every frame, so the model
+  history follows the played frames).
+- ``hold``: the last frame with zero ground-plane motion and heading change.
+- ``blank``: as ``hold`` but not drawn (background only).
+
+Display rate vs model rate: display slot ``k`` shows model time
+``q = k * fps_model / fps_display`` (exact integer arithmetic). The model steps
+until frame ``ceil(q)`` exists; positions are interpolated linearly between
+frames ``floor(q)`` and ``ceil(q)``, rotations by blending the two matrices
+and re-orthonormalising (Gram-Schmidt); consecutive model frames differ by a
+few degrees, where this equals slerp to well below a pixel. At equal rates
+``q = k`` and no interpolation happens.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controller.arena import Arena
+from controller.kinematics import BodyIntegrator, StartPose
+from controller.records import MODE_CODES
+from controller.schedule import exact_rate
+from controller.trial import Trial
+
+_MOTION_COLS = (0, 1, 3)
+
+
+class ContentEngine:
+    """Deterministic per-slot pose source.
+
+    Parameters
+    ----------
+    model : FrameModel
+        The runtime model (``reset``, ``step_generate``, ``step_fillin``).
+    order : int
+        Model history length N.
+    arena : Arena
+    model_fps, display_hz : float
+    """
+
+    def __init__(self, model, order: int, arena: Arena, model_fps: float, display_hz: float):
+        self.model = model
+        self.order = int(order)
+        self.arena = arena
+        ratio = exact_rate(model_fps) / exact_rate(display_hz)
+        self._ratio_num, self._ratio_den = ratio.numerator, ratio.denominator
+        self.integrator = BodyIntegrator(StartPose(np.zeros(2), 0.0))
+        self.frame = np.zeros(24, dtype=np.float32)  # latest model frame (the one logged)
+        self._integ_frame = np.zeros(24)
+        self._history = np.zeros((self.order, 24), dtype=np.float32)  # ring, row = step % N
+        self._prev_pos, self._cur_pos = np.zeros((4, 3)), np.zeros((4, 3))
+        self._prev_rot, self._cur_rot = np.tile(np.eye(3), (4, 1, 1)), np.tile(np.eye(3), (4, 1, 1))
+        self.out_pos_mm = np.zeros((4, 3), dtype=np.float32)
+        self.out_rot = np.zeros((4, 3, 3), dtype=np.float32)
+        self._blend = np.zeros((4, 3, 3))
+        self._col = np.zeros(4)
+        self.steps = 0  # model frames computed so far
+        self.mode = MODE_CODES["blank"]
+        self._trial: Trial | None = None
+        self._trial_pos = 0
+
+    # -- modes -------------------------------------------------------------
+    def set_mode(self, mode: str, seed: int = 0, trial: Trial | None = None) -> None:
+        """Switch mode from the next model step on (re-seeds the model history)."""
+        code = MODE_CODES[mode]
+        history = self.history() if self.steps >= self.order else None
+        if mode == "generate":
+            self.model.reset(int(seed), history)
+        elif mode == "playback":
+            if trial is None:
+                raise ValueError("playback needs a trial")
+            self._trial, self._trial_pos = trial, 0
+            self.model.reset(int(seed), history)
+        self.mode = code
+
+    def history(self) -> np.ndarray:
+        """(N, 24) float32 of the last N frames, lag 1 first."""
+        idx = (self.steps - 1 - np.arange(self.order)) % self.order
+        return self._history[idx].copy()
+
+    # -- per slot ----------------------------------------------------------
+    def model_time(self, k: int) -> tuple[int, int]:
+        """(floor, remainder numerator) of model time q for display slot k; q = m + rem / den."""
+        num = k * self._ratio_num
+        return num // self._ratio_den, num % self._ratio_den
+
+    def advance_to_slot(self, k: int) -> int:
+        """Step the model as needed and write the display pose of slot k.
+
+        Returns the index of the latest model frame (``self.frame``).
+        """
+        m, rem = self.model_time(k)
+        need = m + (1 if rem else 0)
+        while self.steps <= need:
+            self._step()
+        if rem == 0 or self.steps - 1 == m:
+            np.copyto(self.out_pos_mm, self._cur_pos)
+            np.copyto(self.out_rot, self._cur_rot)
+        else:
+            self._interpolate(rem / self._ratio_den)
+        return self.steps - 1
+
+    def _step(self) -> None:
+        self._next_frame()
+        self._history[self.steps % self.order] = self.frame
+        np.copyto(self._integ_frame, self.frame)
+        pos0 = self._cur_pos[0]
+        self._integ_frame[3] += self.arena.steering_rad(pos0[0], pos0[1], self.integrator.heading_rad)
+        self._prev_pos, self._cur_pos = self._cur_pos, self._prev_pos
+        self._prev_rot, self._cur_rot = self._cur_rot, self._prev_rot
+        self.integrator.step(self._integ_frame, self._cur_pos, self._cur_rot)
+        self.arena.enforce_wall(self.integrator, self._cur_pos)
+        if self.steps == 0:
+            np.copyto(self._prev_pos, self._cur_pos)
+            np.copyto(self._prev_rot, self._cur_rot)
+        self.steps += 1
+
+    def _next_frame(self) -> None:
+        mode, out = self.mode, self.frame
+        if mode == 0:
+            self.model.step_generate(out)
+        elif mode == 1:
+            trial = self._trial
+            i = self._trial_pos
+            self.model.step_fillin(trial.frames[i], trial.known[i], out)
+            self._trial_pos = (i + 1) % len(trial.frames)
+        else:  # hold / blank: keep the posture, no motion
+            for c in _MOTION_COLS:
+                out[c] = 0.0
+
+    def _interpolate(self, alpha: float) -> None:
+        np.subtract(self._cur_pos, self._prev_pos, out=self.out_pos_mm)
+        self.out_pos_mm *= alpha
+        self.out_pos_mm += self._prev_pos
+        blend = self._blend
+        np.subtract(self._cur_rot, self._prev_rot, out=blend)
+        blend *= alpha
+        blend += self._prev_rot
+        _orthonormalise_columns(blend, self._col)
+        np.copyto(self.out_rot, blend)
+
+
+def _orthonormalise_columns(R: np.ndarray, scratch: np.ndarray) -> None:
+    """Gram-Schmidt on the columns of each (3, 3) in R (4, 3, 3), in place."""
+    x, y, z = R[:, :, 0], R[:, :, 1], R[:, :, 2]
+    np.sqrt(np.einsum("ij,ij->i", x, x, out=scratch), out=scratch)
+    x /= scratch[:, None]
+    np.einsum("ij,ij->i", x, y, out=scratch)
+    y -= x * scratch[:, None]
+    np.sqrt(np.einsum("ij,ij->i", y, y, out=scratch), out=scratch)
+    y /= scratch[:, None]
+    z[:, 0] = x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1]
+    z[:, 1] = x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2]
+    z[:, 2] = x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]

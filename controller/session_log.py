@@ -1,0 +1,230 @@
+"""The session log: one SQLite file per session, WAL mode, written by a background thread.
+
+The loop only fills fixed-size records in a :class:`controller.records.FrameRing`
+and calls :meth:`SessionLog.event` for rare events. A writer thread wakes every
+``flush_interval_s`` and commits, in one transaction: the new frame rows, the
+queued events, and the sync join (device ACKs matched to frames by frame id;
+photodiode edges matched to the latest presented frame of the same patch
+polarity at the edge's host time minus the expected display latency).
+
+Crash safety: WAL journal with ``synchronous=NORMAL`` -- a committed
+transaction survives the death of the process (``kill -9``) and the file is
+never left corrupt; at most the last flush interval (<= 0.5 s) is lost.
+
+Tables: ``meta(key, value JSON)``, ``frames`` (one row per display slot,
+columns :data:`FRAME_COLUMNS`), ``events(id, host_ns, frame_id, kind, detail
+JSON)``. Poses are little-endian float32 BLOBs: ``pose`` (24,),
+``world_pos_mm`` (4, 3), ``world_rot`` (4, 3, 3).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import sqlite3
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from controller.records import FLAG_COLUMNS, TIME_COLUMNS, FrameRing
+from vpigeon.errors import SessionError
+
+logger = logging.getLogger(__name__)
+
+SYNC_COLUMNS = ("device_pulse_us", "device_pulse_host_ns", "photodiode_us", "photodiode_host_ns")
+POSE_COLUMNS = ("pose", "world_pos_mm", "world_rot")
+FRAME_COLUMNS = TIME_COLUMNS + FLAG_COLUMNS + SYNC_COLUMNS + POSE_COLUMNS
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS frames (
+  frame_id INTEGER PRIMARY KEY,
+  {", ".join(f"{c} INTEGER" for c in TIME_COLUMNS[1:] + FLAG_COLUMNS + SYNC_COLUMNS)},
+  pose BLOB, world_pos_mm BLOB, world_rot BLOB);
+CREATE INDEX IF NOT EXISTS frames_presented ON frames (presented_ns);
+CREATE TABLE IF NOT EXISTS events (
+  id INTEGER PRIMARY KEY AUTOINCREMENT, host_ns INTEGER, frame_id INTEGER,
+  kind TEXT NOT NULL, detail TEXT);
+"""
+_INSERT = (f"INSERT OR REPLACE INTO frames ({', '.join(TIME_COLUMNS + FLAG_COLUMNS + POSE_COLUMNS)}) "
+           f"VALUES ({', '.join('?' * (len(TIME_COLUMNS) + len(FLAG_COLUMNS) + len(POSE_COLUMNS)))})")
+_JOIN_ACK = "UPDATE frames SET device_pulse_us = ?, device_pulse_host_ns = ? WHERE frame_id = ?"
+_JOIN_PD = ("UPDATE frames SET photodiode_us = ?, photodiode_host_ns = ? WHERE frame_id = ("
+            "SELECT frame_id FROM frames WHERE presented_ns >= 0 AND presented_ns <= ? "
+            "AND patch_on = ? AND dropped = 0 AND photodiode_host_ns IS NULL "
+            "ORDER BY presented_ns DESC LIMIT 1)")
+_PENDING_MAX_AGE_NS = 10_000_000_000
+
+
+def connect(path: str | Path, create: bool = False) -> sqlite3.Connection:
+    """Open a session file (WAL mode); refuse a missing or non-session file."""
+    path = Path(path)
+    if not create and not path.is_file():
+        raise SessionError(f"{path}: no such session file")
+    db = sqlite3.connect(str(path), timeout=10.0, check_same_thread=False)
+    try:
+        db.execute("PRAGMA journal_mode=WAL")
+        db.execute("PRAGMA synchronous=NORMAL")
+        if create:
+            db.executescript(_SCHEMA)
+        else:
+            db.execute("SELECT count(*) FROM frames").fetchone()
+    except sqlite3.DatabaseError as exc:
+        db.close()
+        raise SessionError(f"{path}: not a vpigeon session log ({exc})") from None
+    return db
+
+
+class SessionLog:
+    """Background writer of one session.
+
+    Parameters
+    ----------
+    path : str or Path
+        The new ``.sqlite`` file.
+    ring : FrameRing
+        The loop's record ring (drained by the writer thread).
+    metadata : dict
+        Session metadata, one JSON value per key.
+    flush_interval_s : float
+        Commit period of the writer thread (s), <= 0.5.
+    sync_source : object, optional
+        Has ``drain_acks()`` / ``drain_photodiode()`` (``SyncEventSource``).
+    display_latency_ns : int
+        Expected photodiode delay after present, for the photodiode join.
+    """
+
+    def __init__(self, path, ring: FrameRing, metadata: dict, flush_interval_s: float = 0.25,
+                 sync_source=None, display_latency_ns: int = 0, period_ns: int = 8_333_333):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists():
+            raise SessionError(f"{self.path}: session file exists already",
+                               hint="use a new session name or remove the old file")
+        self.ring = ring
+        self.flush_interval_s = float(flush_interval_s)
+        self.sync_source = sync_source
+        self._pd_offset_ns = int(display_latency_ns) - period_ns // 2
+        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        self._pending_acks: list = []
+        self._pending_pd: list = []
+        self._last_presented_ns = -1
+        self.frames_written = 0
+        self.unjoined_acks = 0
+        self.unjoined_photodiode = 0
+        self._stop = threading.Event()
+        self._final = False
+        self._db = connect(self.path, create=True)
+        with self._db:
+            self._db.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                                 [(k, json.dumps(v)) for k, v in metadata.items()])
+        self._thread = threading.Thread(target=self._run, name="vpigeon-session-log", daemon=True)
+
+    def start(self) -> "SessionLog":
+        self._thread.start()
+        return self
+
+    def event(self, kind: str, frame_id: int | None = None, detail: dict | None = None,
+              host_ns: int | None = None) -> None:
+        """Queue an event (mode change, device connect/disconnect, error); thread-safe."""
+        self._events.put((host_ns if host_ns is not None else time.monotonic_ns(), frame_id, kind,
+                          json.dumps(detail or {})))
+
+    def set_meta(self, key: str, value) -> None:
+        self._events.put(("meta", key, json.dumps(value)))
+
+    def close(self) -> None:
+        """Flush everything, stop the thread, close the file."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=10.0)
+        else:
+            self._final = True
+            self.flush()
+        self._db.close()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.flush_interval_s):
+            self._flush_logged()
+        self._flush_logged()
+        self._final = True  # last pass: what is still unjoined now stays unjoined
+        self._flush_logged()
+
+    def _flush_logged(self) -> None:
+        try:
+            self.flush()
+        except Exception as exc:  # keep the writer alive; the loop must not die of a log error
+            logger.error("session log %s: flush failed: %s", self.path, exc)
+
+    def flush(self) -> int:
+        """Write what is queued now in one transaction; returns the frame rows written."""
+        batch = self.ring.take()
+        rows = _frame_rows(batch) if batch is not None else []
+        if batch is not None:
+            self._last_presented_ns = max(self._last_presented_ns, int(batch["times"][:, 6].max()))
+        events, metas = [], []
+        while not self._events.empty():
+            item = self._events.get()
+            (metas if item[0] == "meta" else events).append(item)
+        self._collect_sync()
+        with self._db:
+            if rows:
+                self._db.executemany(_INSERT, rows)
+            if events:
+                self._db.executemany("INSERT INTO events (host_ns, frame_id, kind, detail) "
+                                     "VALUES (?, ?, ?, ?)", events)
+            for _, key, value in metas:
+                self._db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value))
+            self._join_sync()
+        self.frames_written += len(rows)
+        return len(rows)
+
+    def _collect_sync(self) -> None:
+        src = self.sync_source
+        if src is None:
+            return
+        if hasattr(src, "drain_acks"):
+            self._pending_acks.extend(src.drain_acks())
+        if hasattr(src, "drain_photodiode"):
+            self._pending_pd.extend(src.drain_photodiode())
+
+    def _join_sync(self) -> None:
+        keep = []
+        for frame_id, device_us, host_ns in self._pending_acks:
+            cur = self._db.execute(_JOIN_ACK, (int(device_us), _int_or_none(host_ns), int(frame_id)))
+            if cur.rowcount == 0:
+                keep.append((frame_id, device_us, host_ns))
+        self._pending_acks = self._expire(keep, "unjoined_acks")
+        keep = []
+        for edge, device_us, host_ns in self._pending_pd:
+            if host_ns is None or host_ns - self._pd_offset_ns > self._last_presented_ns:
+                keep.append((edge, device_us, host_ns))  # its frame may not be logged yet
+                continue
+            cur = self._db.execute(_JOIN_PD, (int(device_us), int(host_ns),
+                                              int(host_ns) - self._pd_offset_ns, int(bool(edge))))
+            if cur.rowcount == 0:
+                self.unjoined_photodiode += 1
+        self._pending_pd = self._expire(keep, "unjoined_photodiode")
+
+    def _expire(self, pending: list, counter: str) -> list:
+        if self._final:
+            setattr(self, counter, getattr(self, counter) + len(pending))
+            return []
+        now = time.monotonic_ns()
+        fresh = [p for p in pending if p[2] is None or now - p[2] < _PENDING_MAX_AGE_NS]
+        setattr(self, counter, getattr(self, counter) + len(pending) - len(fresh))
+        return fresh
+
+
+def _int_or_none(value):
+    return None if value is None else int(value)
+
+
+def _frame_rows(batch: dict) -> list[tuple]:
+    times, flags = batch["times"].tolist(), batch["flags"].tolist()
+    pose, pos, rot = batch["pose"], batch["world_pos_mm"], batch["world_rot"]
+    return [(*times[i], *flags[i], pose[i].astype("<f4").tobytes(),
+             pos[i].astype("<f4").tobytes(), rot[i].astype("<f4").tobytes())
+            for i in range(len(times))]
