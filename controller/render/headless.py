@@ -1,0 +1,113 @@
+"""Headless render target: an EGL standalone context and an offscreen framebuffer.
+
+Implements ``controller.interfaces.RenderTarget``. The bird is drawn into a
+(multisampled, when ``settings.samples > 0``) colour + depth framebuffer.
+:meth:`HeadlessTarget.present` waits for the GPU (``ctx.finish()``) and then
+takes the timestamp. Pixels are read back only when asked
+(:meth:`HeadlessTarget.read_pixels`: MSAA resolve + readback, allocates).
+"""
+
+from __future__ import annotations
+
+import time
+
+import moderngl
+import numpy as np
+
+from controller.render.scene import PigeonScene, RenderSettings
+from vpigeon.errors import RenderError
+
+
+class _MonotonicNs:
+    """Default clock: ``time.monotonic_ns`` (pass the rig's Clock to share its time base)."""
+
+    @staticmethod
+    def now_ns() -> int:
+        return time.monotonic_ns()
+
+
+def create_egl_context() -> moderngl.Context:
+    """A standalone OpenGL 3.3+ context through EGL, or :class:`RenderError`."""
+    try:
+        return moderngl.create_standalone_context(require=330, backend="egl")
+    except Exception as exc:  # moderngl/glcontext raise plain Exceptions
+        raise RenderError(f"cannot create a headless EGL OpenGL 3.3 context: {exc}") from exc
+
+
+class HeadlessTarget:
+    """Offscreen ``RenderTarget`` of ``size_px`` = (width, height) pixels.
+
+    Parameters
+    ----------
+    size_px : (int, int)
+    settings : RenderSettings, optional
+    clock : object with ``now_ns() -> int``, optional
+        Time base of :meth:`present` (the rig's ``Clock``); default monotonic.
+    """
+
+    def __init__(self, size_px: tuple[int, int] = (1280, 720),
+                 settings: RenderSettings | None = None, clock=None):
+        width, height = int(size_px[0]), int(size_px[1])
+        if width < 1 or height < 1:
+            raise RenderError(f"render size {size_px} is not positive",
+                              hint="use a resolution like 1280x720")
+        self.size_px = (width, height)
+        self._clock = clock or _MonotonicNs()
+        self.ctx = create_egl_context()
+        settings = settings or RenderSettings()
+        samples = min(int(settings.samples), self.ctx.max_samples)
+        self._fbo = self._framebuffer(samples)
+        self._resolved = self._framebuffer(0) if samples > 0 else self._fbo
+        self.scene = PigeonScene(self.ctx, self.size_px, settings)
+        self.samples = samples
+        self._closed = False
+
+    def _framebuffer(self, samples: int) -> moderngl.Framebuffer:
+        colour = self.ctx.renderbuffer(self.size_px, 4, samples=samples)
+        depth = self.ctx.depth_renderbuffer(self.size_px, samples=samples)
+        return self.ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
+
+    def set_camera(self, view: np.ndarray, proj: np.ndarray) -> None:
+        """``view``, ``proj``: (4, 4) float32, column-vector convention."""
+        self.scene.set_camera(view, proj)
+
+    def set_gamma_lut(self, lut: np.ndarray) -> None:
+        """``lut``: (L,) (or (L, 3)) float32 in [0, 1], applied in the fragment shader."""
+        self.scene.set_gamma_lut(lut)
+
+    def draw(self, pos_mm: np.ndarray, rot: np.ndarray, photodiode_on: bool) -> None:
+        """Draw the bird at world segment poses ``pos_mm`` (4, 3), ``rot`` (4, 3, 3)."""
+        self.scene.draw(self._fbo, pos_mm, rot, photodiode_on)
+
+    def draw_blank(self, photodiode_on: bool) -> None:
+        """Background and photodiode patch only."""
+        self.scene.draw_blank(self._fbo, photodiode_on)
+
+    def present(self) -> int:
+        """Wait until the frame is complete (``ctx.finish()``); return host monotonic ns."""
+        self.ctx.finish()
+        return self._clock.now_ns()
+
+    def read_pixels(self) -> np.ndarray:
+        """The last frame as (H, W, 3) uint8, top row first (allocates; on request only)."""
+        if self._resolved is not self._fbo:
+            self.ctx.copy_framebuffer(self._resolved, self._fbo)
+        data = self._resolved.read(components=3, alignment=1)
+        width, height = self.size_px
+        return np.frombuffer(data, np.uint8).reshape(height, width, 3)[::-1].copy()
+
+    def close(self) -> None:
+        """Release the GL objects and the context (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self.scene.release()
+        for fbo in {self._fbo, self._resolved}:
+            fbo.release()
+        self.ctx.release()
+
+    def __enter__(self) -> "HeadlessTarget":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,96 @@
+"""GLSL 3.30 sources of the pigeon program.
+
+Vertex stage: rigid skinning from the ``Bones`` uniform block (one mat4 per
+bone, std140, column-major), world-space normals through the inverse
+transpose (tibia and tarsus bones may stretch along x).
+
+Fragment stage, in order:
+
+1. plumage shading: Lambert key light + sky/ground hemisphere ambient +
+   Blinn-Phong specular (strength by material) + a rim term;
+2. iridescence (material 1): the neck patch (purple low, green high) shifts
+   towards ``u_iridescent`` at grazing viewing angles;
+3. the **gamma LUT**: each channel of the clamped colour is mapped through
+   the 1-D LUT texture (``u_lut``, L texels × RGB, float32) by linear
+   interpolation between texels, exactly ``numpy.interp(c, linspace(0, 1, L),
+   lut)``. Identity by default.
+
+The background is LUT-mapped on the CPU with the same interpolation; the
+photodiode patch is cleared to full white/black and bypasses the LUT.
+"""
+
+from __future__ import annotations
+
+from controller.render.pigeon_model import BONE_COUNT
+
+VERTEX_SHADER = f"""
+#version 330
+layout(std140) uniform Bones {{ mat4 bones[{BONE_COUNT}]; }};
+uniform mat4 u_view;
+uniform mat4 u_proj;
+in vec3 in_pos;
+in vec3 in_normal;
+in vec3 in_color;
+in float in_material;
+in float in_bone;
+out vec3 v_world;
+out vec3 v_normal;
+out vec3 v_color;
+out float v_material;
+void main() {{
+    mat4 M = bones[int(in_bone + 0.5)];
+    vec4 world = M * vec4(in_pos, 1.0);
+    v_world = world.xyz;
+    v_normal = transpose(inverse(mat3(M))) * in_normal;
+    v_color = in_color;
+    v_material = in_material;
+    gl_Position = u_proj * (u_view * world);
+}}
+"""
+
+FRAGMENT_SHADER = """
+#version 330
+in vec3 v_world;
+in vec3 v_normal;
+in vec3 v_color;
+in float v_material;
+uniform vec3 u_cam_pos;
+uniform vec3 u_light_dir;
+uniform vec3 u_iridescent;
+uniform sampler2D u_lut;
+uniform int u_lut_size;
+out vec4 f_color;
+
+float lut_channel(float c, int k) {
+    float x = clamp(c, 0.0, 1.0) * float(u_lut_size - 1);
+    int i = min(int(floor(x)), u_lut_size - 2);
+    float lo = texelFetch(u_lut, ivec2(i, 0), 0)[k];
+    float hi = texelFetch(u_lut, ivec2(i + 1, 0), 0)[k];
+    return mix(lo, hi, x - float(i));
+}
+
+vec3 apply_lut(vec3 c) {
+    return vec3(lut_channel(c.r, 0), lut_channel(c.g, 1), lut_channel(c.b, 2));
+}
+
+void main() {
+    vec3 n = normalize(v_normal);
+    vec3 v = normalize(u_cam_pos - v_world);
+    if (dot(n, v) < 0.0) n = -n;
+    int mat = int(v_material + 0.5);
+    float ndv = max(dot(n, v), 0.0);
+    vec3 base = v_color;
+    if (mat == 1) {
+        base = mix(v_color, u_iridescent, 0.65 * pow(1.0 - ndv, 1.5));
+    }
+    float spec_strength = mat == 2 ? 0.55 : (mat == 1 ? 0.30 : (mat == 3 ? 0.18 : 0.05));
+    float shininess = mat == 2 ? 60.0 : 20.0;
+    float lambert = max(dot(n, u_light_dir), 0.0);
+    vec3 ambient = mix(vec3(0.30, 0.28, 0.26), vec3(0.50, 0.53, 0.58), 0.5 + 0.5 * n.z);
+    vec3 h = normalize(u_light_dir + v);
+    float spec = spec_strength * pow(max(dot(n, h), 0.0), shininess);
+    float rim = 0.18 * pow(1.0 - ndv, 3.0);
+    vec3 colour = base * (ambient + 0.75 * lambert) + vec3(spec + rim);
+    f_color = vec4(apply_lut(colour), 1.0);
+}
+"""
