@@ -139,3 +139,34 @@ def free_energy_param_grads(params: CRBMParams, v: np.ndarray, past: np.ndarray,
         "b_v": dbv.mean(axis=0),
         "b_h": dbh.mean(axis=0),
     }
+
+
+def free_energy_grad_difference(params: CRBMParams, v_data: np.ndarray, ph_data: np.ndarray,
+                                v_model: np.ndarray, ph_model: np.ndarray,
+                                past: np.ndarray) -> dict[str, np.ndarray]:
+    """``grads F(v_model) - grads F(v_data)`` (batch means) in one pass.
+
+    Equal to the difference of two :func:`free_energy_param_grads` calls, but
+    the products with ``past`` are taken once (they dominate the cost).
+
+    Parameters
+    ----------
+    v_data, v_model : ndarray of shape (B, V)
+    ph_data, ph_model : ndarray of shape (B, H)
+        ``hidden_probs`` of each.
+    past : ndarray of shape (B, N * V)
+
+    Returns
+    -------
+    grads : dict, shapes as the parameters
+    """
+    n = v_data.shape[0]
+    dv = v_data - v_model          # dF/dbv(model) - dF/dbv(data), both unit types
+    dh = ph_data - ph_model        # dF/dbh(model) - dF/dbh(data)
+    return {
+        "W": (v_data.T @ ph_data - v_model.T @ ph_model) / n,
+        "A": past.T @ dv / n,
+        "B": past.T @ dh / n,
+        "b_v": dv.mean(axis=0),
+        "b_h": dh.mean(axis=0),
+    }

@@ -18,6 +18,10 @@ from vpigeon.errors import VPigeonError
 _DATA_COMMANDS = {
 }
 _MODEL_COMMANDS = {
+    "export": ("model_export.cli_export", "export a trained model as a runtime bundle (ONNX)"),
+    "bundle": ("controller.cli_bundle", "verify a runtime bundle: `vpigeon bundle check DIR`"),
+    "train": ("model_export.cli_train", "train a 1- or 2-layer CRBM and the baselines on mocap files"),
+    "evaluate": ("model_export.cli_evaluate", "evaluate a model: head-bob, fill-in, N-step (report.json/md, PNGs)"),
 }
 _DEVICE_COMMANDS = {
 }
