@@ -1,0 +1,172 @@
+"""Load any supported mocap file into the container, and the importers' common step.
+
+:func:`load_any` picks the importer by extension (``.npz`` container,
+``.bvh``, ``.c3d``). :func:`from_world_poses` turns world segment poses with
+an observed/missing flag per segment into a :class:`MocapData` (gap filling,
+representation, mask) and is shared by every importer and the synthetic
+pigeon.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from controller.kinematics import N_DOF, N_SEGMENTS, SEGMENTS, world_to_representation
+from model_export.container import MocapData
+from model_export.resample import fill_gaps
+from vpigeon.errors import DataFormatError
+
+SUPPORTED = (".npz", ".bvh", ".c3d")
+
+
+def parse_map(text: str, what: str) -> dict[str, str]:
+    """Parse ``body=X,head=Y,left_foot=Z,right_foot=W`` into a dict.
+
+    Parameters
+    ----------
+    text : str
+        Comma-separated ``segment=value`` pairs, one per segment.
+    what : str
+        Named in errors (``--segments`` or ``--markers``).
+
+    Returns
+    -------
+    dict
+        Segment name -> value (joint name, or ``+``-joined marker names).
+    """
+    pairs = [p.strip() for p in text.split(",") if p.strip()]
+    result: dict[str, str] = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        name, value = name.strip(), value.strip()
+        if not sep or not value:
+            raise DataFormatError(f"{what}: {pair!r} is not of the form segment=NAME",
+                                  hint="write e.g. body=Hips,head=Head,left_foot=LeftFoot,right_foot=RightFoot")
+        if name not in SEGMENTS:
+            raise DataFormatError(f"{what}: unknown segment {name!r}; segments are {', '.join(SEGMENTS)}")
+        result[name] = value
+    missing = [s for s in SEGMENTS if s not in result]
+    if missing:
+        raise DataFormatError(f"{what}: no entry for segment(s) {', '.join(missing)}",
+                              hint="name one entry per segment: body, head, left_foot, right_foot")
+    return result
+
+
+def mask_from_valid(valid: np.ndarray, sequence_starts: np.ndarray) -> np.ndarray:
+    """The (T, 24) observed mask implied by per-segment observation flags.
+
+    Body displacement and heading change need the body at this and the
+    previous frame; head and feet need their segment and the body.
+
+    Parameters
+    ----------
+    valid : ndarray of shape (T, 4), bool
+    sequence_starts : ndarray of shape (S,), int
+
+    Returns
+    -------
+    ndarray of shape (T, 24), bool
+    """
+    T = valid.shape[0]
+    body = valid[:, 0]
+    body_prev = np.concatenate(([True], body[:-1]))
+    body_prev[sequence_starts] = True
+    mask = np.zeros((T, N_DOF), bool)
+    mask[:, [0, 1, 3]] = (body & body_prev)[:, None]
+    mask[:, [2, 4, 5]] = body[:, None]
+    for k in range(1, N_SEGMENTS):
+        mask[:, 6 * k:6 * k + 6] = (valid[:, k] & body)[:, None]
+    return mask
+
+
+def from_world_poses(pos_mm: np.ndarray, rot: np.ndarray, valid: np.ndarray, fps: float,
+                     sequence_starts: np.ndarray, source: str, phase: np.ndarray | None = None) -> MocapData:
+    """Build a container from world segment poses.
+
+    Parameters
+    ----------
+    pos_mm : ndarray of shape (T, 4, 3)
+        World positions, mm (any value where not valid).
+    rot : ndarray of shape (T, 4, 3, 3)
+        World rotations (any rotation where not valid).
+    valid : ndarray of shape (T, 4), bool
+        True where the segment was observed.
+    fps : float
+    sequence_starts : ndarray of shape (S,)
+    source : str
+        Path or description, also named in errors.
+    phase : ndarray of shape (T,), int8, optional
+
+    Returns
+    -------
+    MocapData
+        Gaps filled by interpolation (see :func:`model_export.resample.fill_gaps`),
+        world poses kept, mask from :func:`mask_from_valid`.
+    """
+    starts = np.asarray(sequence_starts, dtype=np.int64)
+    bounds = list(zip(starts, list(starts[1:]) + [pos_mm.shape[0]]))
+    filled_pos, filled_rot = np.empty_like(pos_mm, dtype=float), np.empty_like(rot, dtype=float)
+    frames = np.empty((pos_mm.shape[0], N_DOF))
+    start_poses = np.empty((len(bounds), 3))
+    for i, (a, b) in enumerate(bounds):
+        where = f"{source} (sequence {i}, frames {a}-{b - 1})"
+        p, r = fill_gaps(pos_mm[a:b], rot[a:b], valid[a:b], where)
+        filled_pos[a:b], filled_rot[a:b] = p, r
+        frames[a:b], start = world_to_representation(p, r)
+        start_poses[i] = start.as_array()
+    return MocapData(frames=frames, mask=mask_from_valid(valid, starts), fps=float(fps),
+                     sequence_starts=starts, start_poses=start_poses, source=source,
+                     world_pos_mm=filled_pos, world_rot=filled_rot,
+                     phase=None if phase is None else np.asarray(phase, np.int8))
+
+
+def load_any(path: str | Path, segments: str | None = None, markers: str | None = None,
+             fps: float | None = None, bvh_units: str = "m", bvh_up: str = "y") -> MocapData:
+    """Load a ``.npz`` container, ``.bvh`` or ``.c3d`` file as a container.
+
+    Parameters
+    ----------
+    path : str or Path
+    segments : str, optional
+        BVH segment map, e.g. ``body=Hips,head=Head,left_foot=LeftFoot,right_foot=RightFoot``.
+    markers : str, optional
+        C3D marker map, e.g. ``body=B1+B2+B3,head=H1+H2+H3,...`` (>= 3 per segment).
+    fps : float, optional
+        Resample to this frame rate.
+    bvh_units : str
+        Length unit of the BVH file: ``m`` (default), ``cm``, ``mm`` or ``in``
+        (a BVH file does not say).
+    bvh_up : str
+        Up axis of the BVH file: ``y`` (default, BVH convention) or ``z``.
+
+    Returns
+    -------
+    MocapData
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in SUPPORTED:
+        raise DataFormatError(f"{path}: unsupported extension {suffix!r}; supported: {', '.join(SUPPORTED)}")
+    if not path.is_file():
+        raise DataFormatError(f"{path}: no such file", hint="check the path")
+    if suffix == ".npz":
+        from model_export.container import load
+        data = load(path)
+    elif suffix == ".bvh":
+        if segments is None:
+            raise DataFormatError(f"{path}: a BVH file needs a segment map",
+                                  hint="pass --segments body=JOINT,head=JOINT,left_foot=JOINT,right_foot=JOINT")
+        from model_export.bvh import load_bvh
+        data = load_bvh(path, parse_map(segments, "--segments"), units=bvh_units, up=bvh_up)
+    else:
+        if markers is None:
+            raise DataFormatError(f"{path}: a C3D file needs a marker map",
+                                  hint="pass --markers body=M1+M2+M3,head=...,left_foot=...,right_foot=...")
+        from model_export.c3d_io import load_c3d
+        data = load_c3d(path, parse_map(markers, "--markers"))
+    if fps is not None:
+        from model_export.resample import resample
+        data = resample(data, fps)
+    return data
