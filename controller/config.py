@@ -43,6 +43,7 @@ class RenderConfig:
     background: tuple[float, float, float] = (0.55, 0.6, 0.55)
     photodiode_size_px: int = 40
     photodiode_corner: str = "bottom-right"
+    samples: int = 4  # MSAA samples (0 = off)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,6 +134,7 @@ _CHECKS = {
     "render.background": lambda v: all(0 <= c <= 1 for c in v),
     "render.photodiode_size_px": lambda v: 0 <= v <= 1000,
     "render.photodiode_corner": lambda v: v in ("top-left", "top-right", "bottom-left", "bottom-right"),
+    "render.samples": lambda v: v in (0, 2, 4, 8, 16),
     "model.threads": lambda v: 1 <= v <= 64,
     "model.fps": lambda v: v == 0 or 1 <= v <= 1000,
     "sync.url": lambda v: "://" in v or v.startswith("/"),

@@ -1,0 +1,294 @@
+"""The rig daemon: opens the parts, serves the control socket, runs the loop.
+
+:func:`run_daemon` is ``vpigeon run``. Order of start-up: runtime model, render
+target, sync device (each failure closes what is open and raises a
+:class:`VPigeonError` that says what to do), control socket, ``READY=1``.
+SIGTERM / SIGINT queue a ``shutdown``: the current slot finishes, the session
+log is flushed and closed, the device gets STOP (outputs low), ``STOPPING=1``
+is sent and the process exits 0.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import logging
+import platform
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from controller.arena import Arena
+from controller.clock import MonotonicClock, VsyncClock
+from controller.config import RigConfig
+from controller.control import ControlServer
+from controller.loop import RigLoop, SessionRun
+from controller.modes import ContentEngine
+from controller.realtime import enter_realtime, leave_realtime
+from controller.records import FrameRing
+from controller.schedule import FrameSchedule
+from controller.sdnotify import SdNotifier
+from controller.trial import load_trial
+from vpigeon import __version__
+from vpigeon.errors import ConfigError, DeviceError, VPigeonError
+
+logger = logging.getLogger(__name__)
+
+
+def bundle_hashes(bundle_dir: Path) -> dict[str, str]:
+    """sha256 of every file in the bundle directory (session metadata)."""
+    out = {}
+    for path in sorted(Path(bundle_dir).rglob("*")):
+        if path.is_file():
+            out[str(path.relative_to(bundle_dir))] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return out
+
+
+def versions() -> dict[str, str]:
+    import onnxruntime
+    return {"vpigeon": __version__, "python": platform.python_version(),
+            "numpy": np.__version__, "onnxruntime": onnxruntime.__version__}
+
+
+class SessionFactory:
+    """Builds a :class:`SessionRun` per ``start`` (``RigLoop.open_session``).
+
+    Parameters
+    ----------
+    cfg : RigConfig
+    model : RuntimeModel (or any FrameModel with ``fps`` and ``order``)
+    device : SyncDevice (its ``drain_acks``/``drain_photodiode`` feed the log)
+    calibration : dict
+        JSON-ready calibration summary for the metadata.
+    with_log : bool
+        False runs without a session file (tests of the loop alone).
+    """
+
+    def __init__(self, cfg: RigConfig, model, device, calibration: dict | None = None,
+                 with_log: bool = True, extra_meta: dict | None = None):
+        self.cfg, self.model, self.device = cfg, model, device
+        self.calibration = calibration or {}
+        self.with_log = with_log
+        self.extra_meta = extra_meta or {}
+        self.model_fps = cfg.model.fps or float(model.fps)
+        self.order = int(model.order)
+
+    def resolve_mode(self, args: dict):
+        """``(mode, seed, trial)`` from a start/mode request, validated."""
+        mode = args.get("mode", self.cfg.session.mode)
+        if mode not in ("generate", "playback", "hold", "blank"):
+            raise ConfigError(f"mode {mode!r} is not one of generate, playback, hold, blank",
+                              hint="use e.g. `vpigeon ctl mode generate --seed 7`")
+        seed = int(args.get("seed", self.cfg.session.seed))
+        trial = None
+        if mode == "playback":
+            path = args.get("trial") or self.cfg.session.trial
+            if not path:
+                raise ConfigError("playback needs a trial (session.trial or --trial FILE)",
+                                  hint="pass --trial FILE.npz (convert BVH/C3D with `vpigeon convert`)")
+            trial = load_trial(path)
+            if abs(trial.fps - self.model_fps) > 1e-6:
+                raise ConfigError(f"{path}: trial fps {trial.fps:g} differs from the model's "
+                                  f"{self.model_fps:g}", hint="resample it with `vpigeon convert "
+                                  f"--fps {self.model_fps:g}`")
+        return mode, seed, trial
+
+    def engine(self) -> ContentEngine:
+        arena = Arena(self.cfg.arena, self.model_fps)
+        return ContentEngine(self.model, self.order, arena, self.model_fps,
+                             self.cfg.display.refresh_hz)
+
+    def __call__(self, args: dict, now_ns: int) -> SessionRun:
+        mode, seed, trial = self.resolve_mode(args)
+        cfg = self.cfg
+        schedule = FrameSchedule(0, cfg.display.refresh_hz, cfg.loop.drop_threshold)
+        schedule = FrameSchedule(now_ns + 3 * schedule.period_ns, cfg.display.refresh_hz,
+                                 cfg.loop.drop_threshold)
+        engine = self.engine()
+        engine.set_mode(mode, seed, trial)
+        ring = FrameRing(cfg.loop.ring_records)
+        seconds = args.get("seconds")
+        stop_at = int(round(float(seconds) * cfg.display.refresh_hz)) if seconds else None
+        run = SessionRun(engine=engine, ring=ring, schedule=schedule, stop_at=stop_at)
+        if self.with_log:
+            run.log = self._open_log(args, mode, seed, schedule, ring)
+            run.info["path"] = str(run.log.path)
+            run.log.event("session_start", 0, {"mode": mode, "seed": seed})
+            run.log.event("mode", 0, {"mode": mode, "seed": seed, "trial": args.get("trial")
+                                      or (str(cfg.session.trial) if mode == "playback" else None),
+                                      "model_step": 0})
+        return run
+
+    def _open_log(self, args, mode, seed, schedule, ring):
+        from controller.session_log import SessionLog
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+        path = Path(args.get("path") or self.cfg.session.log_dir / f"session-{stamp}.sqlite")
+        meta = {"format": "vpigeon-session", "version": 1, "config": self.cfg.as_dict(),
+                "bundle": str(self.cfg.model.bundle), "bundle_hashes": bundle_hashes(self.cfg.model.bundle),
+                "seed": seed, "mode": mode, "calibration": self.calibration, "versions": versions(),
+                "host": {"hostname": socket.gethostname(), "platform": platform.platform()},
+                "started_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                "t0_ns": schedule.t0_ns, "period_ns": schedule.period_ns,
+                "display_hz": self.cfg.display.refresh_hz, "model_fps": self.model_fps,
+                "order": self.order, **self.extra_meta}
+        return SessionLog(path, ring, meta, self.cfg.session.flush_interval_s,
+                          sync_source=self.device,
+                          display_latency_ns=int(self.cfg.sync.display_latency_ms * 1e6),
+                          period_ns=schedule.period_ns).start()
+
+
+def open_model(cfg: RigConfig):
+    from controller.runtime_model import RuntimeModel
+    return RuntimeModel.load(cfg.model.bundle, threads=cfg.model.threads)
+
+
+def open_target(cfg: RigConfig, clock):
+    from controller.render.scene import RenderSettings
+    r = cfg.render
+    settings = RenderSettings(background_rgb=tuple(r.background), photodiode_corner=r.photodiode_corner,
+                              photodiode_size_px=r.photodiode_size_px, samples=r.samples)
+    size = (cfg.display.width_px, cfg.display.height_px)
+    if cfg.display.target == "headless":
+        from controller.render.headless import HeadlessTarget
+        return HeadlessTarget(size, settings, clock=clock)
+    from controller.render.window import WindowTarget
+    return WindowTarget(monitor=cfg.display.monitor, settings=settings)
+
+
+def open_device(cfg: RigConfig):
+    try:
+        from firmware_bridge.host import SyncClient
+    except ImportError as exc:
+        raise DeviceError(f"sync device {cfg.sync.url}: firmware_bridge.host is unavailable ({exc})",
+                          hint="reinstall vpigeon (`pip install -e .`)") from None
+    return SyncClient.open(cfg.sync.url)
+
+
+def apply_calibration(cfg: RigConfig, target) -> dict:
+    """Load the calibration for this display (if configured) into the target; metadata dict."""
+    cal = cfg.calibration
+    if cal.file is None:
+        return {}
+    from calibration.calfile import load_for_display
+    c = load_for_display(cal.file, cfg.display.monitor, target.size_px, allow_mismatch=cal.allow_mismatch)
+    target.set_camera(np.asarray(c.view, np.float32), np.asarray(c.proj, np.float32))
+    if getattr(c, "gamma_lut", None) is not None:
+        target.set_gamma_lut(np.asarray(c.gamma_lut, np.float32))
+    return {"file": str(cal.file), "sha256": hashlib.sha256(Path(cal.file).read_bytes()).hexdigest(),
+            "latency": _plain(getattr(c, "latency", None))}
+
+
+def _plain(value):
+    if value is None or isinstance(value, (int, float, str, bool)):
+        return value
+    if hasattr(value, "__dataclass_fields__"):
+        import dataclasses
+        return {k: _plain(v) for k, v in dataclasses.asdict(value).items()}
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return str(value)
+
+
+class Daemon:
+    """``vpigeon run``: one process, one loop (in the calling thread).
+
+    Parameters
+    ----------
+    cfg : RigConfig
+    seconds : float, optional
+        Run the autostarted session for this long, then shut down.
+    environ : mapping, optional
+        For ``NOTIFY_SOCKET`` / ``WATCHDOG_USEC`` (default ``os.environ``).
+    """
+
+    def __init__(self, cfg: RigConfig, seconds: float | None = None, environ=None):
+        self.cfg, self.seconds = cfg, seconds
+        self.notifier = SdNotifier(environ)
+        self.parts: list = []
+        self.loop: RigLoop | None = None
+        self.control: ControlServer | None = None
+        self._status_stop = threading.Event()
+
+    def _open(self) -> None:
+        cfg = self.cfg
+        clock = VsyncClock() if cfg.display.target == "window" else MonotonicClock(cfg.loop.spin_us * 1000)
+        model = open_model(cfg)
+        target = open_target(cfg, clock)
+        self.parts.append(target)
+        calibration = apply_calibration(cfg, target)
+        device = open_device(cfg)
+        self.parts.append(device)
+        factory = SessionFactory(cfg, model, device, calibration)
+        self.loop = RigLoop(clock, target, device, factory, factory.resolve_mode, self.notifier)
+        self.control = ControlServer(cfg.control.socket, self.loop).start()
+
+    def run(self) -> int:
+        """Run until shutdown; returns the exit code (0 on a clean stop)."""
+        try:
+            self._open()
+        except BaseException:
+            self._close()
+            raise
+        rt = enter_realtime(self.cfg.realtime.fifo_priority, self.cfg.realtime.cpu,
+                            self.cfg.realtime.mlockall, self.cfg.realtime.gc_freeze)
+        restore = self._install_signals()
+        status = threading.Thread(target=self._status_loop, name="vpigeon-status", daemon=True)
+        try:
+            self.notifier.ready(f"idle; control socket {self.cfg.control.socket}")
+            status.start()
+            if self.cfg.session.autostart or self.seconds:
+                args = {"mode": self.cfg.session.mode, "seed": self.cfg.session.seed}
+                if self.seconds:
+                    args["seconds"] = self.seconds
+                self.loop.submit("start", args, self._check_autostart)
+            self.loop.run()
+        finally:
+            self.notifier.stopping()
+            leave_realtime(rt)
+            restore()
+            self._close()
+        return 0
+
+    def _check_autostart(self, reply: dict) -> None:
+        if not reply.get("ok"):
+            logger.error("autostart failed: %s", reply.get("error"))
+            print(f"error: session start failed: {reply.get('error')}", file=sys.stderr)
+            self.loop.submit("shutdown")
+
+    def _install_signals(self):
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+        def on_signal(signum, frame):
+            self.loop.submit("shutdown", {"signal": signal.Signals(signum).name})
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+        return lambda: [signal.signal(s, h) for s, h in old.items()]
+
+    def _status_loop(self) -> None:
+        last_frame, last_t = 0, time.monotonic()
+        while not self._status_stop.wait(1.0):
+            st = self.loop.status()
+            now = time.monotonic()
+            frame = st.get("frame", 0)
+            fps = max(0, frame - last_frame) / (now - last_t)
+            last_frame, last_t = frame, now
+            self.notifier.status(f"{st['state']} mode={st.get('mode', '-')} fps={fps:.1f} "
+                                 f"frames={frame} drops={st.get('dropped', 0)}")
+
+    def _close(self) -> None:
+        self._status_stop.set()
+        if self.loop is not None and self.loop.run_ is not None:  # a fault mid-session
+            self.loop._close_session("fault")
+        if self.control is not None:
+            self.control.close()
+        for part in reversed(self.parts):  # device first: STOP, outputs low
+            try:
+                part.close()
+            except Exception as exc:  # closing must go on: each part ends in its safe state
+                logger.error("closing %s failed: %s", type(part).__name__, exc)
+        self.parts.clear()
+        self.notifier.close()
