@@ -68,6 +68,7 @@ class ContentEngine:
         self.out_rot = np.zeros((4, 3, 3), dtype=np.float32)
         self._blend = np.zeros((4, 3, 3))
         self._col = np.zeros(4)
+        self._tmp43 = np.zeros((4, 3))
         self.steps = 0  # model frames computed so far
         self.mode = MODE_CODES["blank"]
         self._trial: Trial | None = None
@@ -150,19 +151,27 @@ class ContentEngine:
         np.subtract(self._cur_rot, self._prev_rot, out=blend)
         blend *= alpha
         blend += self._prev_rot
-        _orthonormalise_columns(blend, self._col)
+        _orthonormalise_columns(blend, self._col, self._tmp43)
         np.copyto(self.out_rot, blend)
 
 
-def _orthonormalise_columns(R: np.ndarray, scratch: np.ndarray) -> None:
-    """Gram-Schmidt on the columns of each (3, 3) in R (4, 3, 3), in place."""
+def _orthonormalise_columns(R: np.ndarray, scratch: np.ndarray, tmp: np.ndarray) -> None:
+    """Gram-Schmidt on the columns of each (3, 3) in R (4, 3, 3), in place.
+
+    ``scratch`` (4,) and ``tmp`` (4, 3) are preallocated work buffers.
+    """
     x, y, z = R[:, :, 0], R[:, :, 1], R[:, :, 2]
-    np.sqrt(np.einsum("ij,ij->i", x, x, out=scratch), out=scratch)
-    x /= scratch[:, None]
-    np.einsum("ij,ij->i", x, y, out=scratch)
-    y -= x * scratch[:, None]
-    np.sqrt(np.einsum("ij,ij->i", y, y, out=scratch), out=scratch)
-    y /= scratch[:, None]
+    col = scratch[:, None]
+    np.multiply(x, x, out=tmp)
+    np.sqrt(tmp.sum(axis=1, out=scratch), out=scratch)
+    x /= col
+    np.multiply(x, y, out=tmp)
+    tmp.sum(axis=1, out=scratch)
+    np.multiply(x, col, out=tmp)
+    y -= tmp
+    np.multiply(y, y, out=tmp)
+    np.sqrt(tmp.sum(axis=1, out=scratch), out=scratch)
+    y /= col
     z[:, 0] = x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1]
     z[:, 1] = x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2]
     z[:, 2] = x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]
