@@ -14,7 +14,7 @@ import time
 import moderngl
 import numpy as np
 
-from controller.render.scene import PigeonScene, RenderSettings
+from controller.render.scene import PigeonScene, RenderSettings, make_framebuffer, read_rgb
 from vpigeon.errors import RenderError
 
 
@@ -32,6 +32,15 @@ def create_egl_context() -> moderngl.Context:
         return moderngl.create_standalone_context(require=330, backend="egl")
     except Exception as exc:  # moderngl/glcontext raise plain Exceptions
         raise RenderError(f"cannot create a headless EGL OpenGL 3.3 context: {exc}") from exc
+
+
+def egl_available() -> bool:
+    """True when a headless EGL OpenGL 3.3 context can be created here."""
+    try:
+        create_egl_context().release()
+    except RenderError:
+        return False
+    return True
 
 
 class HeadlessTarget:
@@ -56,16 +65,11 @@ class HeadlessTarget:
         self.ctx = create_egl_context()
         settings = settings or RenderSettings()
         samples = min(int(settings.samples), self.ctx.max_samples)
-        self._fbo = self._framebuffer(samples)
-        self._resolved = self._framebuffer(0) if samples > 0 else self._fbo
+        self._fbo = make_framebuffer(self.ctx, self.size_px, samples)
+        self._resolved = make_framebuffer(self.ctx, self.size_px, 0) if samples > 0 else self._fbo
         self.scene = PigeonScene(self.ctx, self.size_px, settings)
         self.samples = samples
         self._closed = False
-
-    def _framebuffer(self, samples: int) -> moderngl.Framebuffer:
-        colour = self.ctx.renderbuffer(self.size_px, 4, samples=samples)
-        depth = self.ctx.depth_renderbuffer(self.size_px, samples=samples)
-        return self.ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
 
     def set_camera(self, view: np.ndarray, proj: np.ndarray) -> None:
         """``view``, ``proj``: (4, 4) float32, column-vector convention."""
@@ -92,9 +96,7 @@ class HeadlessTarget:
         """The last frame as (H, W, 3) uint8, top row first (allocates; on request only)."""
         if self._resolved is not self._fbo:
             self.ctx.copy_framebuffer(self._resolved, self._fbo)
-        data = self._resolved.read(components=3, alignment=1)
-        width, height = self.size_px
-        return np.frombuffer(data, np.uint8).reshape(height, width, 3)[::-1].copy()
+        return read_rgb(self._resolved, self.size_px)
 
     def close(self) -> None:
         """Release the GL objects and the context (idempotent)."""

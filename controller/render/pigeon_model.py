@@ -39,7 +39,7 @@ class PigeonDimensions:
     """Anatomical attachment points and sizes (mm, degrees), in segment frames."""
 
     body_pitch_deg: float = -18.0                    # torso nose-up tilt in the body frame
-    neck_base_mm: tuple = (48.0, 0.0, 24.0)          # body frame: where the neck leaves the torso
+    neck_base_mm: tuple = (52.0, 0.0, 24.0)          # body frame: where the neck leaves the torso
     neck_base_dir: tuple = (0.55, 0.0, 1.0)          # body frame: neck direction at the base
     neck_end_mm: tuple = (-6.0, 0.0, -9.0)           # head frame: where the neck enters the skull
     neck_end_dir: tuple = (0.45, 0.0, 1.0)           # head frame: neck direction at the skull
@@ -79,7 +79,7 @@ def _wing_colour(c: PigeonColours, side: float):
         rgb = np.tile(np.asarray(c.wing, float), (len(p), 1))
         for lo, hi in ((-26.0, -16.0), (-47.0, -37.0)):
             rgb[(x > lo) & (x < hi) & (p[:, 2] > -14.0)] = c.wing_bar
-        rgb[x < -70.0] = c.primaries
+        rgb[x < -80.0] = c.primaries
         return rgb
     return paint
 
@@ -87,8 +87,8 @@ def _wing_colour(c: PigeonColours, side: float):
 def _tail_colour(c: PigeonColours):
     def paint(p, n):
         rgb = np.tile(np.asarray(c.body, float), (len(p), 1))
-        rgb[p[:, 0] > -75.0] = c.rump
-        rgb[p[:, 0] < -128.0] = c.tail_band
+        rgb[p[:, 0] > -85.0] = c.rump
+        rgb[p[:, 0] < -150.0] = c.tail_band
         return rgb
     return paint
 
@@ -118,14 +118,14 @@ def _neck_colour(c: PigeonColours):
 def _torso(d: PigeonDimensions, c: PigeonColours) -> list[Mesh]:
     tilt = rot_y(d.body_pitch_deg)
     parts = [
-        ellipsoid((0, 0, 0), (74, 41, 44), solid(c.body), bone=BODY_BONE, rotation=tilt),
+        ellipsoid((0, 0, 0), (80, 43, 46), solid(c.body), bone=BODY_BONE, rotation=tilt),
         ellipsoid((30, 0, 4), (46, 37, 42), solid(c.body), bone=BODY_BONE, rotation=tilt),
-        ellipsoid((-98, 0, -6), (62, 27, 6), _tail_colour(c), bone=BODY_BONE,
+        ellipsoid((-112, 0, -8), (76, 28, 6), _tail_colour(c), bone=BODY_BONE,
                   rotation=rot_y(-8.0)),
     ]
     for side in (1.0, -1.0):
         wing_rot = rot_z(side * 6.0) @ rot_y(-8.0) @ rot_x(side * -12.0)
-        parts.append(ellipsoid((-32, side * 31, 6), (78, 13, 31), _wing_colour(c, side),
+        parts.append(ellipsoid((-38, side * 32, 6), (86, 13, 31), _wing_colour(c, side),
                                bone=BODY_BONE, rotation=wing_rot, n_lat=56))
     return parts
 

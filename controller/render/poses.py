@@ -29,7 +29,7 @@ class LocalPart:
     pitch_deg: float = 0.0
 
 
-STANDING_HEAD = LocalPart((62.0, 0.0, 82.0), 0.0, 4.0)
+STANDING_HEAD = LocalPart((70.0, 0.0, 84.0), 0.0, 4.0)
 STANDING_LEFT = LocalPart((4.0, 24.0, 0.0), 8.0)
 STANDING_RIGHT = LocalPart((4.0, -24.0, 0.0), -8.0)
 BODY_HEIGHT_MM = 92.0
@@ -65,7 +65,7 @@ def mid_step_pose(xy_mm=(0.0, 0.0), heading_deg: float = 0.0):
     """Mid-stride: left foot planted behind, right foot swinging forward and up, head thrust forward."""
     return compose_pose(
         xy_mm, heading_deg, body_z_mm=BODY_HEIGHT_MM + 3.0, body_pitch_deg=3.0,
-        head=LocalPart((84.0, 0.0, 70.0), 0.0, 10.0),
+        head=LocalPart((92.0, 0.0, 72.0), 0.0, 10.0),
         left_foot=LocalPart((-22.0, 22.0, 0.0), 6.0),
         right_foot=LocalPart((34.0, -20.0, 20.0), -6.0, 25.0),
     )
@@ -74,7 +74,7 @@ def mid_step_pose(xy_mm=(0.0, 0.0), heading_deg: float = 0.0):
 def head_turned_pose(xy_mm=(0.0, 0.0), heading_deg: float = 0.0):
     """Standing, head turned 50° to the left and tipped down a little."""
     return compose_pose(xy_mm, heading_deg,
-                        head=LocalPart((56.0, 10.0, 80.0), 50.0, 12.0))
+                        head=LocalPart((64.0, 10.0, 82.0), 50.0, 12.0))
 
 
 REFERENCE_POSES = {

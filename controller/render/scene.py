@@ -96,6 +96,21 @@ def map_through_lut(rgb, table: np.ndarray) -> np.ndarray:
     return np.array([np.interp(c[k], grid, table[:, k]) for k in range(3)])
 
 
+def make_framebuffer(ctx: moderngl.Context, size_px: tuple[int, int],
+                     samples: int) -> moderngl.Framebuffer:
+    """An RGBA8 colour + depth framebuffer (multisampled when ``samples`` > 0)."""
+    colour = ctx.renderbuffer(size_px, 4, samples=samples)
+    depth = ctx.depth_renderbuffer(size_px, samples=samples)
+    return ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
+
+
+def read_rgb(fbo: moderngl.Framebuffer, size_px: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) uint8 copy of a single-sample framebuffer, top row first."""
+    data = fbo.read(components=3, alignment=1)
+    width, height = size_px
+    return np.frombuffer(data, np.uint8).reshape(height, width, 3)[::-1].copy()
+
+
 class PigeonScene:
     """GL resources of the pigeon on one context, drawn into a given framebuffer.
 
