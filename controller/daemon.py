@@ -166,7 +166,7 @@ def open_device(cfg: RigConfig):
     except ImportError as exc:
         raise DeviceError(f"sync device {cfg.sync.url}: firmware_bridge.host is unavailable ({exc})",
                           hint="reinstall vpigeon (`pip install -e .`)") from None
-    return SyncClient.open(cfg.sync.url)
+    return SyncClient(cfg.sync.url).open()
 
 
 def apply_calibration(cfg: RigConfig, target) -> dict:

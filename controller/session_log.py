@@ -116,6 +116,7 @@ class SessionLog:
         self.unjoined_photodiode = 0
         self._stop = threading.Event()
         self._final = False
+        self._device_up = None
         self._db = connect(self.path, create=True)
         with self._db:
             self._db.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
@@ -186,24 +187,31 @@ class SessionLog:
         if src is None:
             return
         if hasattr(src, "drain_acks"):
-            self._pending_acks.extend(src.drain_acks())
+            self._pending_acks.extend((int(r[0]), int(r[1]), _host_or_none(r[2]))
+                                      for r in src.drain_acks())
         if hasattr(src, "drain_photodiode"):
-            self._pending_pd.extend(src.drain_photodiode())
+            self._pending_pd.extend((int(r[0]), int(r[1]), _host_or_none(r[2]))
+                                    for r in src.drain_photodiode())
+        connected = getattr(src, "connected", None)
+        if connected is not None and connected != self._device_up:
+            if self._device_up is not None or not connected:
+                self.event("device_connect" if connected else "device_disconnect",
+                           detail={"url": getattr(getattr(src, "transport", None), "url", None)})
+            self._device_up = connected
 
     def _join_sync(self) -> None:
         keep = []
         for frame_id, device_us, host_ns in self._pending_acks:
-            cur = self._db.execute(_JOIN_ACK, (int(device_us), _int_or_none(host_ns), int(frame_id)))
+            cur = self._db.execute(_JOIN_ACK, (device_us, host_ns, frame_id))
             if cur.rowcount == 0:
                 keep.append((frame_id, device_us, host_ns))
         self._pending_acks = self._expire(keep, "unjoined_acks")
         keep = []
         for edge, device_us, host_ns in self._pending_pd:
             if host_ns is None or host_ns - self._pd_offset_ns > self._last_presented_ns:
-                keep.append((edge, device_us, host_ns))  # its frame may not be logged yet
+                keep.append((edge, device_us, host_ns))  # unmapped yet, or its frame is not logged yet
                 continue
-            cur = self._db.execute(_JOIN_PD, (int(device_us), int(host_ns),
-                                              int(host_ns) - self._pd_offset_ns, int(bool(edge))))
+            cur = self._db.execute(_JOIN_PD, (device_us, host_ns, host_ns - self._pd_offset_ns, edge))
             if cur.rowcount == 0:
                 self.unjoined_photodiode += 1
         self._pending_pd = self._expire(keep, "unjoined_photodiode")
@@ -218,8 +226,9 @@ class SessionLog:
         return fresh
 
 
-def _int_or_none(value):
-    return None if value is None else int(value)
+def _host_or_none(value):
+    """Mapped host ns, or None while the device clock is not synced (-1)."""
+    return None if value is None or value < 0 else int(value)
 
 
 def _frame_rows(batch: dict) -> list[tuple]:

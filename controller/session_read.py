@@ -1,0 +1,106 @@
+"""Reading a session log back: frames as arrays, metadata, events, and the summary."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from controller.session_log import FRAME_COLUMNS, POSE_COLUMNS, connect
+
+_POSE_SHAPES = {"pose": (24,), "world_pos_mm": (4, 3), "world_rot": (4, 3, 3)}
+
+
+def read_meta(path) -> dict:
+    db = connect(path)
+    try:
+        return {k: json.loads(v) for k, v in db.execute("SELECT key, value FROM meta")}
+    finally:
+        db.close()
+
+
+def read_events(path) -> list[dict]:
+    db = connect(path)
+    try:
+        rows = db.execute("SELECT id, host_ns, frame_id, kind, detail FROM events ORDER BY id").fetchall()
+    finally:
+        db.close()
+    return [{"id": i, "host_ns": t, "frame_id": f, "kind": k, "detail": json.loads(d or "{}")}
+            for i, t, f, k, d in rows]
+
+
+def read_frames(path) -> dict[str, np.ndarray]:
+    """Every frame row as arrays, by column (missing sync values are -1).
+
+    Returns
+    -------
+    dict
+        Scalar columns ``(T,)`` int64; ``pose (T, 24)``, ``world_pos_mm (T, 4, 3)``,
+        ``world_rot (T, 4, 3, 3)`` float32.
+    """
+    db = connect(path)
+    try:
+        rows = db.execute(f"SELECT {', '.join(FRAME_COLUMNS)} FROM frames ORDER BY frame_id").fetchall()
+    finally:
+        db.close()
+    n_scalar = len(FRAME_COLUMNS) - len(POSE_COLUMNS)
+    out = {}
+    for j, name in enumerate(FRAME_COLUMNS[:n_scalar]):
+        out[name] = np.array([-1 if r[j] is None else r[j] for r in rows], dtype=np.int64)
+    for j, name in enumerate(POSE_COLUMNS, start=n_scalar):
+        shape = _POSE_SHAPES[name]
+        out[name] = (np.frombuffer(b"".join(r[j] for r in rows), dtype="<f4").reshape(-1, *shape)
+                     if rows else np.zeros((0, *shape), np.float32))
+    return out
+
+
+def _stats_us(values_ns: np.ndarray) -> dict:
+    if len(values_ns) == 0:
+        return {"n": 0}
+    us = values_ns / 1000.0
+    p = np.percentile(us, [50, 95, 99])
+    return {"n": int(len(us)), "mean_us": float(us.mean()), "p50_us": float(p[0]),
+            "p95_us": float(p[1]), "p99_us": float(p[2]), "max_us": float(us.max())}
+
+
+def _longest_run(flags: np.ndarray) -> int:
+    best = cur = 0
+    for f in flags:
+        cur = cur + 1 if f else 0
+        best = max(best, cur)
+    return best
+
+
+def summarize(path) -> dict:
+    """Timing stats, drops and sync gaps of a session (``vpigeon session summary``)."""
+    f = read_frames(path)
+    meta = read_meta(path)
+    events = read_events(path)
+    shown = f["dropped"] == 0
+    s = {k: f[k][shown] for k in ("started_ns", "scheduled_ns", "pose_ready_ns", "render_done_ns",
+                                   "presented_ns", "pulse_ns", "device_pulse_host_ns",
+                                   "photodiode_host_ns")}
+    acked = s["device_pulse_host_ns"] >= 0
+    seen = s["photodiode_host_ns"] >= 0
+    n = int(len(f["frame_id"]))
+    period_ns = meta.get("period_ns", 0)
+    return {
+        "session": str(Path(path)), "seed": meta.get("seed"), "mode": meta.get("mode"),
+        "display_hz": meta.get("display_hz"), "frames": n, "presented": int(shown.sum()),
+        "dropped": int(n - shown.sum()), "dropped_frames": f["frame_id"][~shown].tolist()[:1000],
+        "longest_drop_run": _longest_run(~shown),
+        "duration_s": n * period_ns / 1e9,
+        "lateness": _stats_us(s["started_ns"] - s["scheduled_ns"]),
+        "stages": {"model": _stats_us(s["pose_ready_ns"] - s["started_ns"]),
+                   "render": _stats_us(s["render_done_ns"] - s["pose_ready_ns"]),
+                   "present": _stats_us(s["presented_ns"] - s["render_done_ns"]),
+                   "pulse": _stats_us(s["pulse_ns"] - s["presented_ns"])},
+        "present_interval": _stats_us(np.diff(s["presented_ns"])),
+        "sync": {"acked": int(acked.sum()), "missing_acks": int((~acked).sum()),
+                 "longest_ack_gap": _longest_run(~acked),
+                 "pulse_to_device_edge": _stats_us((s["device_pulse_host_ns"] - s["pulse_ns"])[acked]),
+                 "photodiode_seen": int(seen.sum()), "missing_photodiode": int((~seen).sum()),
+                 "present_to_photodiode": _stats_us((s["photodiode_host_ns"] - s["presented_ns"])[seen])},
+        "events": {k: sum(1 for e in events if e["kind"] == k) for k in sorted({e["kind"] for e in events})},
+    }
