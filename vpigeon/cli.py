@@ -29,6 +29,10 @@ _RIG_COMMANDS = {
 }
 _CALIBRATION_COMMANDS = {
 }
+    "run": ("controller.cli_run", "run the rig daemon (loop, control socket, session log)"),
+    "ctl": ("controller.cli_ctl", "control a running daemon: status, start, mode, stop, shutdown"),
+    "session": ("controller.cli_session", "summarise or export a session log"),
+    "replay": ("controller.cli_replay", "regenerate a session and verify it bit for bit"),
 _DEPLOY_COMMANDS = {
 }
 _BENCH_COMMANDS = {
