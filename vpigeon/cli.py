@@ -16,6 +16,9 @@ from vpigeon.errors import VPigeonError
 
 # One dict per package; each package edits only its own. name -> (module exposing main(argv), help)
 _DATA_COMMANDS = {
+    "synth": ("model_export.cli_data", "generate a synthetic walking pigeon (container, optional C3D/BVH)"),
+    "convert": ("model_export.cli_data", "convert BVH, C3D or a container into the container (.npz)"),
+    "info": ("model_export.cli_data", "print frames, fps, segments, missing data and sequences of a mocap file"),
 }
 _MODEL_COMMANDS = {
     "export": ("model_export.cli_export", "export a trained model as a runtime bundle (ONNX)"),
@@ -26,13 +29,13 @@ _MODEL_COMMANDS = {
 _DEVICE_COMMANDS = {
 }
 _RIG_COMMANDS = {
-}
-_CALIBRATION_COMMANDS = {
-}
     "run": ("controller.cli_run", "run the rig daemon (loop, control socket, session log)"),
     "ctl": ("controller.cli_ctl", "control a running daemon: status, start, mode, stop, shutdown"),
     "session": ("controller.cli_session", "summarise or export a session log"),
     "replay": ("controller.cli_replay", "regenerate a session and verify it bit for bit"),
+}
+_CALIBRATION_COMMANDS = {
+}
 _DEPLOY_COMMANDS = {
 }
 _BENCH_COMMANDS = {
