@@ -67,6 +67,10 @@ class _Bridge:
         except DisconnectedError:
             pass
 
+    def wait_peer_closed(self) -> None:
+        """Block until the endpoint's peer has closed (or :meth:`stop` was called)."""
+        self._threads[0].join()
+
     def stop(self) -> None:
         self._stop.set()
         for t in self._threads:
@@ -131,13 +135,18 @@ class SocketDeviceServer:
         self._accept.start()
 
     def _serve(self) -> None:
-        try:
-            conn, _ = self._listener.accept()
-        except OSError:
-            return
-        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._conn = conn
-        self._bridge = _Bridge(self.device, conn.fileno(), lambda: conn.recv(4096), conn.sendall)
+        """Serve clients one after the other (a client that reconnects finds the device again)."""
+        while True:
+            try:
+                conn, _ = self._listener.accept()
+            except OSError:
+                return  # listener closed
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._conn = conn
+            self._bridge = _Bridge(self.device, conn.fileno(), lambda c=conn: c.recv(4096), conn.sendall)
+            self._bridge.wait_peer_closed()
+            self._bridge.stop()
+            conn.close()
 
     def close(self) -> None:
         self._listener.close()
