@@ -13,6 +13,11 @@ the timestamp — "host monotonic ns after the swap". Events are polled there
 too, so the window stays responsive without a per-frame Python allocation of
 our own.
 
+One process holds one kind of GL context: with Mesa, a GLX window cannot be
+made current in a thread where a headless EGL context was current before
+(X error BadAccess in X_GLXMakeCurrent), so run a window target and a
+headless target in separate processes.
+
 Monitors are chosen by index (``0`` = primary, order of ``list_monitors()``)
 or by name (exact, else a unique case-insensitive substring).
 """
