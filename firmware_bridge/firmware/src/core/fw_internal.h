@@ -1,0 +1,42 @@
+/* fw_internal.h - helpers shared by fw.c (messages) and fw_output.c (sync
+ * output scheduling). Not part of the core's public interface. */
+#ifndef VPG_FW_INTERNAL_H
+#define VPG_FW_INTERNAL_H
+
+#include <stdint.h>
+
+#include "fw.h"
+
+enum fw_edge_kind {
+    EDGE_FRAME_LEAD = 1,
+    EDGE_FRAME_TRAIL,
+    EDGE_BARCODE,
+    EDGE_BARCODE_LAST
+};
+
+/* Signed difference a - b of two wrapping 32-bit times, us. */
+static inline int32_t fw_tdiff(uint32_t a, uint32_t b)
+{
+    return (int32_t)(a - b);
+}
+
+/* Body buffer of the next message to send (after type and seq). */
+static inline uint8_t *fw_body(fw_t *fw)
+{
+    return fw->payload + 2;
+}
+
+/* Frame and queue the message whose body (body_len bytes) is in fw_body(). */
+void fw_send(fw_t *fw, uint8_t type, uint8_t body_len);
+
+/* ERROR reply (rate limited, see FW_ERROR_SPACING_US). */
+void fw_send_error(fw_t *fw, uint8_t code, uint8_t ref_type, uint8_t ref_seq);
+
+/* fw_output.c */
+void fw_out_account(fw_t *fw);
+void fw_out_safe(fw_t *fw);
+/* Schedule a frame pulse; returns 0 and fills *start_us, or an ERR_ code. */
+uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, uint32_t *start_us);
+void fw_out_barcode_poll(fw_t *fw);
+
+#endif

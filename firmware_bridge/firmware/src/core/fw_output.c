@@ -1,0 +1,104 @@
+/* fw_output.c - sync output scheduling: frame pulses (queue depth 4 behind
+ * the active one, 10 us gap), barcodes between pulses, the safe state, and
+ * accounting of the edges the board has produced (PROTOCOL.md sections 1, 4, 5). */
+#include "barcode.h"
+#include "fw_internal.h"
+
+static void fw_out_push(fw_t *fw, uint32_t t_us, uint8_t active, uint8_t kind)
+{
+    fw->edge_kind[fw->out_pushed % HAL_OUT_DEPTH] = kind;
+    fw->out_pushed++;
+    fw->out_tail_us = t_us;
+    hal_out_push(t_us, active);
+}
+
+static void fw_out_count(fw_t *fw, uint32_t done)
+{
+    while (fw->out_done != done) {
+        uint8_t kind = fw->edge_kind[fw->out_done % HAL_OUT_DEPTH];
+        if (kind == EDGE_FRAME_LEAD)
+            fw->n.pulses++;
+        else if (kind == EDGE_FRAME_TRAIL && fw->frames_outstanding)
+            fw->frames_outstanding--;
+        else if (kind == EDGE_BARCODE_LAST)
+            fw->barcode_active = 0;
+        fw->out_done++;
+    }
+}
+
+void fw_out_account(fw_t *fw)
+{
+    fw_out_count(fw, hal_out_done());
+}
+
+void fw_out_safe(fw_t *fw)
+{
+    uint32_t done = hal_out_safe(fw->cfg.polarity);
+    fw_out_count(fw, done);
+    fw->out_pushed = done;
+    fw->frames_outstanding = 0;
+    fw->barcode_active = 0;
+}
+
+/* Earliest start of a new train: now + lead, or 10 us after the last edge
+ * still to come. */
+static uint32_t fw_out_earliest(fw_t *fw)
+{
+    uint32_t start = hal_now_us() + hal_out_lead_us();
+    if (fw->out_pushed != fw->out_done) {
+        uint32_t after_tail = fw->out_tail_us + FW_PULSE_GAP_US;
+        if (fw_tdiff(after_tail, start) > 0)
+            start = after_tail;
+    }
+    return start;
+}
+
+uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, uint32_t *start_us)
+{
+    if (width_us < FW_PULSE_MIN_US || width_us > FW_PULSE_MAX_US)
+        return ERR_BAD_ARG;
+    fw_out_account(fw);
+    uint8_t outstanding = (uint8_t)(fw->frames_outstanding + fw->barcode_active);
+    if (outstanding > FW_PULSE_QUEUE || hal_out_free() < 2)
+        return ERR_BUSY;
+    uint32_t start = fw_out_earliest(fw);
+    fw_out_push(fw, start, 1, EDGE_FRAME_LEAD);
+    fw_out_push(fw, start + width_us, 0, EDGE_FRAME_TRAIL);
+    fw->frames_outstanding++;
+    *start_us = start;
+    return 0;
+}
+
+static uint8_t fw_barcode_due(fw_t *fw, uint32_t now)
+{
+    if (!fw->cfg.barcode_interval_s || (fw->flags & STATUS_STOPPED))
+        return 0;
+    if (fw->barcode_active || fw->frames_outstanding || fw->out_pushed != fw->out_done)
+        return 0;
+    if (hal_out_free() < 2u * BARCODE_MAX_RUNS + 1u)
+        return 0;
+    return fw_tdiff(now, fw->next_barcode_us) >= 0;
+}
+
+void fw_out_barcode_poll(fw_t *fw)
+{
+    uint32_t now = hal_now_us();
+    if (!fw_barcode_due(fw, now))
+        return;
+    uint8_t start[BARCODE_MAX_RUNS];
+    uint8_t len[BARCODE_MAX_RUNS];
+    uint8_t runs = barcode_runs(fw->n.pulses, start, len);
+    uint32_t bit_us = (uint32_t)fw->cfg.barcode_bit_ms * 1000u;
+    uint32_t t0 = now + hal_out_lead_us();
+    for (uint8_t k = 0; k < runs; k++) {
+        uint32_t lead = t0 + start[k] * bit_us;
+        fw_out_push(fw, lead, 1, EDGE_BARCODE);
+        fw_out_push(fw, lead + len[k] * bit_us, 0, EDGE_BARCODE);
+    }
+    /* End marker: an inactive-to-inactive edge just after the last bit time
+     * (10 us later, so it never coincides with a trailing edge), so pulses
+     * queued behind the barcode cannot overlap its 0 bits. */
+    fw_out_push(fw, t0 + BARCODE_TOTAL_BITS * bit_us + FW_PULSE_GAP_US, 0, EDGE_BARCODE_LAST);
+    fw->barcode_active = 1;
+    fw->next_barcode_us = now + (uint32_t)fw->cfg.barcode_interval_s * 1000000u;
+}

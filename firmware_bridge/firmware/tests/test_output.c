@@ -1,0 +1,197 @@
+/* test_output.c - the sync output on the simulated board: PULSE timing and
+ * ACK times against the pin edges, default width, range checks, the queue
+ * (4 behind the active one, 10 us gaps, BUSY), polarity, barcodes, the
+ * simulated display's photodiode events, and the 32-bit clock wrap. */
+#include <string.h>
+
+#include "../src/core/barcode.h"
+#include "../src/core/le.h"
+#include "../src/core/proto.h"
+#include "../src/sim/hal_sim.h"
+#include "check.h"
+#include "tests.h"
+
+static void send_pulse(testdev_t *td, uint32_t frame_id, uint16_t width)
+{
+    uint8_t body[BODY_PULSE];
+    le_put_u32(body, frame_id);
+    le_put_u16(body + 4, width);
+    td_send(td, MSG_PULSE, body, BODY_PULSE);
+}
+
+static void send_config(testdev_t *td, uint16_t width, uint8_t pol, uint8_t bc_s, uint8_t bc_ms)
+{
+    uint8_t b[BODY_CONFIG];
+    le_put_u16(b, width);
+    b[2] = pol;
+    b[3] = bc_s;
+    b[4] = bc_ms;
+    le_put_u16(b + 5, 0);
+    le_put_u16(b + 7, 0);
+    td_send(td, MSG_CONFIG, b, BODY_CONFIG);
+}
+
+static void test_pulse_timing(uint32_t boot_us)
+{
+    testdev_t td;
+    td_start(&td, boot_us, -1);
+    send_pulse(&td, 77, 1000);
+    td_run(&td, 3000, 7);
+    int at = 0;
+    const reply_t *ack = td_find(&td, MSG_ACK, &at);
+    CHECK(ack != 0);
+    uint32_t t[8];
+    uint8_t l[8];
+    int n = td_edges(&td, t, l, 8);
+    CHECK_EQ(n, 2);
+    if (ack && n == 2) {
+        CHECK_EQ(le_get_u32(ack->body), 77u);
+        CHECK_EQ(le_get_u32(ack->body + 4), t[0]);  /* ACK time = leading edge */
+        CHECK_EQ(t[0] - boot_us, 20u);              /* lead after the PULSE is handled */
+        CHECK_EQ(t[1] - t[0], 1000u);               /* width */
+        CHECK(l[0] == 1 && l[1] == 0);
+    }
+    CHECK_EQ(td.fw.n.pulses, 1u);
+    td_stop(&td);
+}
+
+static void test_default_width_and_range(void)
+{
+    testdev_t td;
+    td_start(&td, 0u, -1);
+    send_pulse(&td, 1, 0); /* configured width, default 1000 us */
+    td_run(&td, 5000, 50);
+    send_pulse(&td, 2, 9);
+    td_run(&td, 200000, 1000);
+    send_pulse(&td, 3, 60001);
+    td_run(&td, 200000, 1000);
+    uint32_t t[8];
+    uint8_t l[8];
+    CHECK_EQ(td_edges(&td, t, l, 8), 2);
+    CHECK_EQ(t[1] - t[0], 1000u);
+    CHECK_EQ(td_count(&td, MSG_ACK), 1);
+    int at = 0;
+    const reply_t *e1 = td_find(&td, MSG_ERROR, &at);
+    const reply_t *e2 = td_find(&td, MSG_ERROR, &at);
+    CHECK(e1 && e1->body[0] == ERR_BAD_ARG && e1->body[1] == MSG_PULSE && e1->body[2] == 1);
+    CHECK(e2 && e2->body[0] == ERR_BAD_ARG && e2->body[2] == 2);
+    td_stop(&td);
+}
+
+static void test_queue_and_busy(void)
+{
+    testdev_t td;
+    td_start(&td, 0u, -1);
+    for (uint32_t i = 0; i < 6; i++)
+        send_pulse(&td, 100 + i, 500);
+    td_run(&td, 10000, 13);
+    CHECK_EQ(td_count(&td, MSG_ACK), 5); /* one active + four queued */
+    int at = 0;
+    const reply_t *e = td_find(&td, MSG_ERROR, &at);
+    CHECK(e && e->body[0] == ERR_BUSY && e->body[1] == MSG_PULSE && e->body[2] == 5);
+    uint32_t t[16];
+    uint8_t l[16];
+    CHECK_EQ(td_edges(&td, t, l, 16), 10);
+    at = 0;
+    for (int i = 0; i < 5; i++) {
+        const reply_t *a = td_find(&td, MSG_ACK, &at);
+        CHECK(a && le_get_u32(a->body + 4) == t[2 * i]);
+        CHECK_EQ(t[2 * i + 1] - t[2 * i], 500u);
+        if (i)
+            CHECK_EQ(t[2 * i] - t[2 * i - 1], 10u); /* queued: 10 us after the previous */
+    }
+    CHECK_EQ(td.fw.n.pulses, 5u);
+    td_stop(&td);
+}
+
+static void test_polarity(void)
+{
+    testdev_t td;
+    td_start(&td, 0u, -1);
+    CHECK_EQ(sim_pin_level(), 0u);
+    send_config(&td, 200, 1, 0, 10);
+    td_run(&td, 100, 10);
+    CHECK_EQ(sim_pin_level(), 1u); /* active low: idle high */
+    send_pulse(&td, 5, 0);
+    td_run(&td, 50, 5);
+    CHECK_EQ(sim_pin_level(), 0u);
+    td_run(&td, 300, 5);
+    CHECK_EQ(sim_pin_level(), 1u);
+    uint32_t t[8];
+    uint8_t l[8];
+    int n = td_edges(&td, t, l, 8);
+    CHECK_EQ(n, 3);
+    CHECK(n == 3 && l[0] == 1 && l[1] == 0 && l[2] == 1 && t[2] - t[1] == 200u);
+    td_stop(&td);
+}
+
+static void test_barcode(void)
+{
+    testdev_t td;
+    td_start(&td, 0u, -1);
+    send_config(&td, 100, 0, 1, 1); /* barcode every 1 s, 1 ms bits */
+    td_run(&td, 1000, 100);
+    for (uint32_t i = 0; i < 5; i++) {
+        send_pulse(&td, i, 0);
+        td_run(&td, 8000, 100);
+    }
+    td_run(&td, 961000, 100); /* the barcode starts at 1 s; a pulse during it queues */
+    send_pulse(&td, 99, 0);
+    td_run(&td, 100000, 100);
+    uint32_t t[64];
+    uint8_t l[64];
+    int n = td_edges(&td, t, l, 64);
+    /* 5 pulses (10 edges), barcode of 5 = 0b101: start run, bit 0, bit 2 (6 edges), then pulse 99 */
+    CHECK_EQ(n, 18);
+    if (n == 18) {
+        uint32_t t0 = t[10];
+        CHECK_EQ(t[11] - t0, 2000u);
+        CHECK_EQ(t[12] - t0, 3000u);
+        CHECK_EQ(t[13] - t0, 4000u);
+        CHECK_EQ(t[14] - t0, 5000u);
+        CHECK_EQ(t[15] - t0, 6000u);
+        CHECK(t[16] - t0 >= 35000u); /* queued pulse waits for the full 35-bit train */
+    }
+    CHECK_EQ(td_count(&td, MSG_ACK), 6);
+    uint8_t start[BARCODE_MAX_RUNS], len[BARCODE_MAX_RUNS];
+    CHECK_EQ(barcode_runs(0xAAAAAAAAu, start, len), 17u);
+    CHECK_EQ(barcode_runs(0xFFFFFFFFu, start, len), 2u);
+    CHECK(start[1] == 3 && len[1] == 32);
+    td_stop(&td);
+}
+
+static void test_photodiode(void)
+{
+    testdev_t td;
+    td_start(&td, 0u, 8000);
+    for (uint32_t i = 0; i < 3; i++) {
+        send_pulse(&td, i, 1000);
+        td_run(&td, 8333, 100);
+    }
+    td_run(&td, 20000, 100);
+    uint32_t t[8];
+    uint8_t l[8];
+    CHECK_EQ(td_edges(&td, t, l, 8), 6);
+    int at = 0;
+    for (uint32_t i = 0; i < 3; i++) {
+        const reply_t *pd = td_find(&td, MSG_PHOTODIODE, &at);
+        CHECK(pd != 0);
+        if (pd) {
+            CHECK_EQ(pd->body[0], (i % 2) == 0 ? 1u : 0u); /* the patch toggles per frame */
+            CHECK_EQ(le_get_u32(pd->body + 1), t[2 * i] + 8000u);
+            CHECK_EQ(le_get_u32(pd->body + 5), i + 1u);
+        }
+    }
+    td_stop(&td);
+}
+
+void test_output(void)
+{
+    test_pulse_timing(0u);
+    test_pulse_timing(0xFFFFFF00u); /* the pulse straddles the 32-bit wrap */
+    test_default_width_and_range();
+    test_queue_and_busy();
+    test_polarity();
+    test_barcode();
+    test_photodiode();
+}
