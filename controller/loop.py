@@ -8,9 +8,12 @@ States and commands are data (:data:`TRANSITIONS`); each command has a handler
 
 One display slot ``k`` of a running session (:meth:`RigLoop._run_slot`):
 
-0. if slot k is already missed (``schedule.is_missed``), it is dropped: its
-   content is computed and logged with ``dropped = 1``, nothing is drawn,
-   presented or pulsed (skip policy, :mod:`controller.schedule`);
+0. if slot k is already missed (``schedule.is_missed``), it and every later
+   slot missed at that same instant are dropped as one batch (one decision
+   from one timestamp, logged as their ``started_ns``): their content is
+   computed and logged with ``dropped = 1``, nothing is drawn, presented or
+   pulsed (skip policy, :mod:`controller.schedule`). If computing the batch
+   takes longer than the threshold, the next check drops a second batch;
 1. wait for the deadline ``t0 + k T``; then the model step(s) for the current
    mode and the world pose (:class:`controller.modes.ContentEngine`);
 2. render and present; the photodiode patch alternates every presented frame;
@@ -196,8 +199,11 @@ class RigLoop:
     def _run_slot(self, run: SessionRun) -> None:
         k, clock = run.k, self.clock
         scheduled = run.schedule.deadline_ns(k)
-        if run.schedule.is_missed(k, clock.now_ns()):
-            self._drop_slot(run, k, scheduled)
+        now = clock.now_ns()
+        if run.schedule.is_missed(k, now):
+            # one decision from one timestamp: every slot already missed now is dropped
+            for j in range(k, run.schedule.first_playable(k, now)):
+                self._drop_slot(run, j, now)
             return
         clock.sleep_until_ns(scheduled)
         started = clock.now_ns()
@@ -228,9 +234,10 @@ class RigLoop:
         if self.notifier is not None:
             self.notifier.watchdog(pulse)
 
-    def _drop_slot(self, run: SessionRun, k: int, scheduled: int) -> None:
+    def _drop_slot(self, run: SessionRun, k: int, detected: int) -> None:
+        """Skip slot k: content computed and logged (``started`` = when the miss was seen)."""
         engine = run.engine
-        detected = self.clock.now_ns()
+        scheduled = run.schedule.deadline_ns(k)
         model_frame = engine.advance_to_slot(k)
         i = run.ring.slot()
         _fill_times(run.ring, i, k, model_frame, scheduled, detected, self.clock.now_ns(),

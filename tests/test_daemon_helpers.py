@@ -1,0 +1,155 @@
+"""Shared parts of the daemon integration tests: a bundle, a config, a notify socket, a daemon process."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from controller.config import DEFAULT_BUNDLE
+from controller.control import request
+from conftest import require
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def egl_available() -> bool:
+    try:
+        import moderngl
+        moderngl.create_standalone_context(backend="egl").release()
+        return True
+    except Exception:
+        return False
+
+
+def require_egl() -> None:
+    require("Mesa EGL", egl_available(), "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri")
+
+
+@pytest.fixture(scope="session")
+def rig_bundle(tmp_path_factory) -> Path:
+    """The bundled default model if present, else a small exported random CRBM (real ONNX bundle)."""
+    if (DEFAULT_BUNDLE / "bundle.json").is_file():
+        return DEFAULT_BUNDLE
+    from model_export.export import export_model
+    from test_onnx_parity import random_model
+    out = tmp_path_factory.mktemp("bundle") / "b"
+    export_model(random_model(seed=5, scale1=0.05), out, weights="float32")
+    return out
+
+
+def write_config(tmp_path: Path, bundle: Path, autostart: bool = False, extra: str = "") -> Path:
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(f"""
+[display]
+width_px = 96
+height_px = 64
+[render]
+samples = 0
+photodiode_size_px = 8
+[model]
+bundle = "{bundle}"
+[sync]
+url = "sim://?display_latency_us=3000&seed=1"
+display_latency_ms = 3.0
+[session]
+log_dir = "{tmp_path / 'sessions'}"
+autostart = {str(autostart).lower()}
+seed = 5
+[control]
+socket = "{tmp_path / 'ctl.sock'}"
+{extra}
+""")
+    return cfg
+
+
+class NotifyListener:
+    """A datagram socket standing in for systemd's NOTIFY_SOCKET; records (monotonic s, message)."""
+
+    def __init__(self, path: Path | str):
+        self.path = str(path)
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(self.path if not self.path.startswith("@") else "\0" + self.path[1:])
+        self.sock.settimeout(0.2)
+        self.messages: list[tuple[float, str]] = []
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop:
+            try:
+                data = self.sock.recv(4096)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            self.messages.append((time.monotonic(), data.decode()))
+
+    def wait_for(self, text: str, timeout_s: float = 30.0) -> float:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for t, msg in list(self.messages):
+                if text in msg:
+                    return t
+            time.sleep(0.02)
+        raise AssertionError(f"no {text!r} on the notify socket; got {self.messages[-5:]}")
+
+    def times_of(self, text: str) -> list[float]:
+        return [t for t, msg in list(self.messages) if text in msg]
+
+    def close(self):
+        self._stop = True
+        self.sock.close()
+
+
+def start_daemon(cfg: Path, notify: str | None = None, seconds: float | None = None,
+                 watchdog_usec: int | None = None) -> subprocess.Popen:
+    env = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID")}
+    if notify:
+        env["NOTIFY_SOCKET"] = notify
+    if watchdog_usec:
+        env["WATCHDOG_USEC"] = str(watchdog_usec)
+    cmd = [sys.executable, "-m", "vpigeon.cli", "run", "--config", str(cfg)]
+    if seconds:
+        cmd += ["--seconds", str(seconds)]
+    return subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def wait_socket(path: Path, proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise AssertionError(f"daemon exited {proc.returncode}: {proc.stdout.read().decode()}")
+        if path.exists():
+            try:
+                if request(path, "status", timeout_s=5).get("ok"):
+                    return
+            except Exception:
+                pass
+        time.sleep(0.05)
+    raise AssertionError("control socket did not come up")
+
+
+def wait_frames(sock: Path, n: int, timeout_s: float = 30.0) -> dict:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        st = request(sock, "status")
+        if st.get("frame", -1) >= n:
+            return st
+        time.sleep(0.02)
+    raise AssertionError(f"daemon did not reach frame {n}: {st}")
+
+
+def stop_daemon(proc: subprocess.Popen, sig=signal.SIGTERM, timeout_s: float = 30.0) -> tuple[int, str]:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=timeout_s)
+    return proc.returncode, out.decode()
