@@ -211,6 +211,7 @@ class Daemon:
         self.notifier = SdNotifier(environ)
         self.parts: list = []
         self.loop: RigLoop | None = None
+        self.device = None
         self.control: ControlServer | None = None
         self._status_stop = threading.Event()
 
@@ -223,6 +224,7 @@ class Daemon:
         calibration = apply_calibration(cfg, target)
         device = open_device(cfg)
         self.parts.append(device)
+        self.device = device
         factory = SessionFactory(cfg, model, device, calibration)
         self.loop = RigLoop(clock, target, device, factory, factory.resolve_mode, self.notifier)
         self.control = ControlServer(cfg.control.socket, self.loop).start()
