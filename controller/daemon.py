@@ -226,6 +226,7 @@ class Daemon:
         self.parts.append(device)
         self.device = device
         factory = SessionFactory(cfg, model, device, calibration)
+        self.factory = factory
         self.loop = RigLoop(clock, target, device, factory, factory.resolve_mode, self.notifier)
         self.control = ControlServer(cfg.control.socket, self.loop).start()
 
@@ -238,6 +239,7 @@ class Daemon:
             raise
         rt = enter_realtime(self.cfg.realtime.fifo_priority, self.cfg.realtime.cpu,
                             self.cfg.realtime.mlockall, self.cfg.realtime.gc_freeze)
+        self.factory.extra_meta["realtime"] = rt.as_dict()
         restore = self._install_signals()
         status = threading.Thread(target=self._status_loop, name="vpigeon-status", daemon=True)
         try:

@@ -34,6 +34,7 @@ class RealtimeReport:
     sched_fifo: bool | str = False
     affinity: bool | str = False
     mlockall: bool | str = False
+    previous_affinity: tuple = ()
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -80,6 +81,7 @@ def enter_realtime(fifo_priority: int = 0, cpu: int = -1, lock_memory: bool = Fa
         report.sched_fifo = _try("SCHED_FIFO", lambda: os.sched_setscheduler(
             0, os.SCHED_FIFO, os.sched_param(fifo_priority)))
     if cpu >= 0:
+        report.previous_affinity = tuple(sorted(os.sched_getaffinity(0)))
         report.affinity = _try(f"CPU affinity {cpu}", lambda: os.sched_setaffinity(0, {cpu}))
     if lock_memory:
         report.mlockall = _try("mlockall", _mlockall)
@@ -92,9 +94,14 @@ def controlled_collect() -> int:
 
 
 def leave_realtime(report: RealtimeReport) -> None:
-    """Undo the GC settings and return to SCHED_OTHER where SCHED_FIFO took effect."""
+    """Undo what :func:`enter_realtime` applied (GC, SCHED_FIFO, affinity, memory lock)."""
     if report.gc_frozen:
         gc.unfreeze()
         gc.enable()
     if report.sched_fifo is True:
         _try("SCHED_OTHER", lambda: os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0)))
+    if report.affinity is True and report.previous_affinity:
+        _try("CPU affinity", lambda: os.sched_setaffinity(0, set(report.previous_affinity)))
+    if report.mlockall is True:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.munlockall()
