@@ -69,8 +69,11 @@ class Bundle:
     seed_h1_past: np.ndarray
 
     def graph_path(self, name: str) -> Path:
-        """Path of graph ``name`` ("generate" or "fillin")."""
+        """Path of graph ``name`` ("generate", "fillin", optional "generate_int8")."""
         return self.path / self.manifest["graphs"][name]["file"]
+
+    def has_graph(self, name: str) -> bool:
+        return name in self.manifest["graphs"]
 
     def summary(self) -> str:
         """A few human-readable lines about the bundle."""
@@ -81,7 +84,8 @@ class Bundle:
             f"  model: {self.layers} layer(s), V={self.n_visible}, hidden={list(self.hidden)}, "
             f"order={self.order}, order2={self.order2}, gibbs={self.gibbs}, "
             f"fill-in CG iterations={m['dims'].get('fillin_iters')}",
-            f"  fps={self.fps:g}, segments={','.join(m['segments'])}, weights={m.get('weights_dtype')}",
+            f"  fps={self.fps:g}, segments={','.join(m['segments'])}, weights={m.get('weights_dtype')}, "
+            f"graphs: {', '.join(m['graphs'])}",
             f"  onnx opset {m['opset']}, IR {m['ir_version']}; {len(m['files'])} files, {size / 1e6:.1f} MB, "
             "all sha256 verified",
             f"  training data sha256: {m.get('training_data_sha256')}",
@@ -115,6 +119,9 @@ def _read_manifest(directory: Path) -> dict:
     for graph in ("generate", "fillin"):
         if "file" not in manifest["graphs"].get(graph, {}):
             _fail(path, f"key 'graphs.{graph}.file' is missing")
+    unknown = set(manifest["graphs"]) - {"generate", "fillin", "generate_int8"}
+    if unknown:
+        _fail(path, f"key 'graphs' names unknown graphs {sorted(unknown)}")
     return manifest
 
 
@@ -194,7 +201,7 @@ def expected_io(bundle: Bundle) -> dict[str, dict[str, tuple]]:
     gen_in = ({"v_past": (N, V), "h1_past": (bundle.order2, H1), "u": (K, bundle.hidden[1])}
               if bundle.layers == 2 else {"v_past": (N, V), "u": (K, H1), "z": (V,)})
     outs = {"v": (V,), "h1": (H1,), "frame": (V,)}
-    return {"generate": {**gen_in, **outs},
+    return {"generate": {**gen_in, **outs}, "generate_int8": {**gen_in, **outs},
             "fillin": {"v_past": (N, V), "partial": (V,), "known": (V,), **outs}}
 
 

@@ -85,6 +85,11 @@ class RuntimeModel:
         onnxruntime intra-op threads (1: single-threaded, the default).
     deterministic : bool
         onnxruntime deterministic compute (default True).
+    precision : {"float32", "int8", "auto"}
+        Generation graph: ``generate.onnx`` (float32 arithmetic, matches the
+        numpy reference to 1e-4) or ``generate_int8.onnx`` (layer 2 in int8,
+        about 2x faster, approximate; docs/performance.md). "auto" takes int8
+        when the bundle has it.
 
     Attributes
     ----------
@@ -94,7 +99,8 @@ class RuntimeModel:
     layers : int
     """
 
-    def __init__(self, bundle: Bundle, threads: int = 1, deterministic: bool = True):
+    def __init__(self, bundle: Bundle, threads: int = 1, deterministic: bool = True,
+                 precision: str = "float32"):
         self.bundle, self.fps, self.order, self.layers = bundle, bundle.fps, bundle.order, bundle.layers
         V, H1, K = bundle.n_visible, bundle.hidden[0], bundle.gibbs
         options = session_options(threads, deterministic)
@@ -109,7 +115,9 @@ class RuntimeModel:
         outputs = {"v": self._v, "h1": self._h1, "frame": self._frame}
         gen_rings = {"v_past": self._v_hist} | ({"h1_past": self._h1_hist} if self.layers == 2 else {})
         gen_fixed = {"u": self._u} | ({} if self.layers == 2 else {"z": self._z})
-        self._gen = _Binding(_session(bundle, "generate", options), gen_fixed, gen_rings, outputs)
+        self.precision = self._pick_precision(precision)
+        graph = "generate_int8" if self.precision == "int8" else "generate"
+        self._gen = _Binding(_session(bundle, graph, options), gen_fixed, gen_rings, outputs)
         self._fill = _Binding(_session(bundle, "fillin", options),
                               {"partial": self._partial, "known": self._known},
                               {"v_past": self._v_hist}, outputs)
@@ -117,10 +125,23 @@ class RuntimeModel:
         self._noise_drawn = False   # _u/_z hold the next generated frame's noise
         self.reset(0, None)
 
+    def _pick_precision(self, precision: str) -> str:
+        has_int8 = self.bundle.has_graph("generate_int8")
+        if precision == "auto":
+            return "int8" if has_int8 else "float32"
+        if precision not in ("float32", "int8"):
+            raise ModelError(f"unknown precision {precision!r}", hint="use float32, int8 or auto")
+        if precision == "int8" and not has_int8:
+            raise BundleError(f"{self.bundle.path}: has no generate_int8.onnx",
+                              hint="re-export with `vpigeon export --int8`, or use precision float32")
+        return precision
+
     @classmethod
-    def load(cls, bundle_dir: str | Path, threads: int = 1, deterministic: bool = True) -> "RuntimeModel":
+    def load(cls, bundle_dir: str | Path, threads: int = 1, deterministic: bool = True,
+             precision: str = "float32") -> "RuntimeModel":
         """Load and verify ``bundle_dir``; raises BundleError on any problem."""
-        return cls(load_bundle(bundle_dir), threads=threads, deterministic=deterministic)
+        return cls(load_bundle(bundle_dir), threads=threads, deterministic=deterministic,
+                   precision=precision)
 
     # -- state -------------------------------------------------------------
     def reset(self, seed: int, history: np.ndarray | None = None) -> None:

@@ -13,6 +13,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="bundle directory to write (replaced if it is a bundle)")
     p.add_argument("--weights", choices=("float16", "float32"), default="float16",
                    help="weight storage in the graphs (default float16; arithmetic is float32 either way)")
+    p.add_argument("--int8", action="store_true",
+                   help="also write generate_int8.onnx (layer 2 in int8: the fast runtime path; 2-layer only)")
     p.add_argument("--gibbs", type=int, default=None,
                    help="Gibbs iterations per generated frame (default: model.json 'gibbs', else 30)")
     p.add_argument("--fillin-iters", type=int, default=DEFAULT_FILLIN_ITERS,
@@ -28,6 +30,6 @@ def main(argv: list[str]) -> int:
 
     gibbs = args.gibbs or int(load_model(args.model).meta.get("gibbs", DEFAULT_GIBBS))
     export_model_dir(args.model, args.out, gibbs=gibbs, fillin_iters=args.fillin_iters,
-                     weights=args.weights)
+                     weights=args.weights, int8=args.int8)
     print(load_bundle(args.out).summary())
     return 0

@@ -62,12 +62,21 @@ def seed_arrays(model) -> dict[str, np.ndarray]:
 
 
 def build_graphs(model, gibbs: int = DEFAULT_GIBBS, fillin_iters: int = DEFAULT_FILLIN_ITERS,
-                 weights: str = "float16") -> dict[str, onnx.ModelProto]:
-    """``{"generate": ..., "fillin": ...}`` for a 1- or 2-layer model."""
+                 weights: str = "float16", int8: bool = False) -> dict[str, onnx.ModelProto]:
+    """``{"generate": ..., "fillin": ...}`` for a 1- or 2-layer model.
+
+    With ``int8`` (2-layer models only) also ``"generate_int8"``: the same step
+    with layer 2 in int8, the runtime's fast path (docs/performance.md).
+    """
     dtype = _WEIGHT_DTYPES[weights]
     build_gen = build_generate_1layer if model.layer2 is None else build_generate_2layer
-    return {"generate": build_gen(model, gibbs, dtype),
-            "fillin": build_fillin(model, fillin_iters, dtype)}
+    graphs = {"generate": build_gen(model, gibbs, dtype),
+              "fillin": build_fillin(model, fillin_iters, dtype)}
+    if int8:
+        if model.layer2 is None:
+            raise BundleError("--int8 applies to 2-layer models only", hint="drop --int8")
+        graphs["generate_int8"] = build_generate_2layer(model, gibbs, dtype, int8=True)
+    return graphs
 
 
 def _graph_io(m: onnx.ModelProto) -> dict:
@@ -122,13 +131,13 @@ def _write_atomically(out_dir: Path, files: dict[str, bytes]) -> None:
 
 def export_model(model, out_dir: str | Path, gibbs: int = DEFAULT_GIBBS,
                  fillin_iters: int = DEFAULT_FILLIN_ITERS, weights: str = "float16",
-                 model_sha256: str | None = None) -> dict:
+                 model_sha256: str | None = None, int8: bool = False) -> dict:
     """Write the bundle of ``model`` (a ``CRBMModel``) into ``out_dir``; returns the manifest."""
     if weights not in _WEIGHT_DTYPES:
         raise BundleError(f"unknown weight storage {weights!r}", hint="use float16 or float32")
     if model.layer1.n_visible != len(SEGMENTS) * 6:
         raise BundleError(f"model has {model.layer1.n_visible} visible dims; a rig bundle needs 24")
-    graphs = build_graphs(model, gibbs, fillin_iters, weights)
+    graphs = build_graphs(model, gibbs, fillin_iters, weights, int8)
     files = {f"{name}.onnx": m.SerializeToString() for name, m in graphs.items()}
     files["seed.npz"] = _npz_bytes(seed_arrays(model))
     manifest = bundle_manifest(model, graphs, files, gibbs, fillin_iters, weights, model_sha256)

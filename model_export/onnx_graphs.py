@@ -97,6 +97,33 @@ class GraphBuilder:
         y = self.op("MatMul", x, w)
         return y if b is None else self.op("Add", y, b)
 
+    def qweight(self, name: str, w: np.ndarray) -> tuple[str, np.ndarray]:
+        """int8 weight with a per-column scale: ``w ~ Wq * scale``; returns (name, scale (M,))."""
+        col_max = np.abs(w).max(axis=0)
+        scale = np.where(col_max > 0, col_max / 127.0, 1.0)
+        return self.const(name, np.clip(np.rint(w / scale), -127, 127).astype(np.int8)), scale
+
+    def qlinear(self, x: str, qw: tuple[str, np.ndarray], b: str | None, kind: str) -> str:
+        """``x @ w (+ b)`` with ``w`` in int8 (:meth:`qweight`) and ``x`` in uint8.
+
+        ``kind`` says how ``x`` becomes uint8: ``"bool"`` (a Less result,
+        exact) or ``"unit"`` (float in [0, 1], DynamicQuantizeLinear: scale
+        ``max(x)/255``, zero point 0). Arithmetic is int32 (MatMulInteger),
+        rescaled to float32: ``y_j = s_x s_j sum_i q_i Wq_ij``. onnxruntime
+        fuses each chain into one DynamicQuantizeMatMul / MatMulIntegerToFloat.
+        """
+        wq, scale = qw
+        w_scale = self.const(self.fresh("w_scale"), scale.astype(np.float32))
+        if kind == "bool":
+            y = self.op("MatMulInteger", self.op("Cast", x, to=TensorProto.UINT8), wq)
+            y_scale = w_scale
+        else:
+            xq, x_scale, x_zero = self.ops("DynamicQuantizeLinear", [x], 3, "xq")
+            y = self.op("MatMulInteger", xq, wq, x_zero)
+            y_scale = self.op("Mul", x_scale, w_scale)
+        y = self.op("Mul", self.op("Cast", y, to=_F32), y_scale)
+        return y if b is None else self.op("Add", y, b)
+
     def model(self, name: str, inputs: list, outputs: list, doc: str) -> onnx.ModelProto:
         graph = helper.make_graph(self.nodes, name, inputs, outputs, self.inits, doc_string=doc)
         m = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
@@ -121,6 +148,17 @@ def _dynamic_biases(g: GraphBuilder, layer, past: str, n_past: int, tag: str) ->
     return bv, bh
 
 
+def _dynamic_biases_int8(g: GraphBuilder, layer, past: str, n_past: int, tag: str) -> tuple[str, str]:
+    """As :func:`_dynamic_biases`, with ``[A | B]`` in int8 and ``past`` (in [0, 1]) in uint8."""
+    V, H = layer.W.shape
+    ab = g.qweight(f"{tag}.AB_int8", np.concatenate([layer.A, layer.B], axis=1))
+    bias = g.weight(f"{tag}.b_vh", np.concatenate([layer.b_v, layer.b_h])[None])
+    dyn = g.qlinear(g.row(past, n_past * V), ab, bias, "unit")
+    bv, bh = g.ops("Split", [dyn, g.const(g.fresh("split"), np.array([V, H], np.int64))],
+                   2, f"{tag}_bias", axis=1)
+    return bv, bh
+
+
 def _denormalise(g: GraphBuilder, v_row: str, mean: np.ndarray, std: np.ndarray) -> str:
     """``v * std + mean`` in float32 (normalisation constants are kept exact-ish)."""
     s = g.const("norm.std", np.asarray(std, np.float32)[None])
@@ -140,7 +178,7 @@ def _bernoulli(g: GraphBuilder, u_row: str, p: str) -> str:
     return g.op("Cast", g.op("Less", u_row, p), to=_F32)
 
 
-def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32) -> onnx.ModelProto:
+def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32, int8: bool = False) -> onnx.ModelProto:
     """One 2-layer generation step.
 
     Parameters
@@ -150,6 +188,11 @@ def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32) -> onnx.M
     gibbs : int
         K, Gibbs iterations (unrolled).
     weights_dtype : {numpy.float32, numpy.float16}
+        Storage of the float weights.
+    int8 : bool
+        Layer 2's matrices (``[A|B]``, ``W``, ``W^T``) in int8 with per-column
+        scales, its real-valued inputs in uint8 (scale 1/255): a faster,
+        approximate variant (docs/performance.md gives its accuracy).
 
     Returns
     -------
@@ -162,25 +205,33 @@ def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32) -> onnx.M
     H2 = l2.n_hidden
     N, N2 = l1.order, l2.order
     g = GraphBuilder(weights_dtype)
-    bv2, bh2 = _dynamic_biases(g, l2, "h1_past", N2, "layer2")
-    W2, W2T = g.weight("layer2.W", l2.W), g.weight("layer2.WT", l2.W.T)
+    if int8:
+        bv2, bh2 = _dynamic_biases_int8(g, l2, "h1_past", N2, "layer2")
+        W2, W2T = g.qweight("layer2.W_int8", l2.W), g.qweight("layer2.WT_int8", l2.W.T)
+        up = lambda x: g.qlinear(x, W2, bh2, "unit")                              # noqa: E731
+        down = lambda x, kind: g.qlinear(x, W2T, bv2, kind)                       # noqa: E731
+    else:
+        bv2, bh2 = _dynamic_biases(g, l2, "h1_past", N2, "layer2")
+        W2, W2T = g.weight("layer2.W", l2.W), g.weight("layer2.WT", l2.W.T)
+        up = lambda x: g.linear(x, W2, bh2)                                       # noqa: E731
+        down = lambda x, kind: g.linear(x if kind == "unit" else g.op("Cast", x, to=_F32), W2T, bv2)  # noqa: E731
     h1 = g.op("Slice", "h1_past", g.const("zero", np.array([0], np.int64)),
               g.const("one", np.array([1], np.int64)))                           # (1, H1)
     for u_row in _uniform_rows(g, "u", gibbs):
-        p2 = g.op("Sigmoid", g.linear(h1, W2, bh2))
-        h1 = g.op("Sigmoid", g.linear(_bernoulli(g, u_row, p2), W2T, bv2))
-    p2 = g.op("Sigmoid", g.linear(h1, W2, bh2))
-    h1 = g.op("Sigmoid", g.linear(p2, W2T, bv2))
+        h2 = g.op("Less", u_row, g.op("Sigmoid", up(h1)))                        # bool (1, H2)
+        h1 = g.op("Sigmoid", down(h2, "bool"))
+    h1 = g.op("Sigmoid", down(g.op("Sigmoid", up(h1)), "unit"))                  # final mean-field
     ab1 = g.weight("layer1.A", l1.A)
     bias_v = g.linear(g.row("v_past", N * V), ab1, g.weight("layer1.b_v", l1.b_v[None]))
     v = g.op("Add", g.linear(h1, g.weight("layer1.WT", l1.W.T), None), bias_v)
     frame = _denormalise(g, v, model.norm_mean, model.norm_std)
     for name, x, n in (("v", v, V), ("h1", h1, H1), ("frame", frame, V)):
         g.flat(x, name, n)
-    return g.model("generate_2layer",
+    return g.model("generate_2layer" + ("_int8" if int8 else ""),
                    [_tensor("v_past", N, V), _tensor("h1_past", N2, H1), _tensor("u", gibbs, H2)],
                    [_tensor("v", V), _tensor("h1", H1), _tensor("frame", V)],
-                   "vpigeon 2-layer CRBM generation step (docs/ARCHITECTURE.md)")
+                   "vpigeon 2-layer CRBM generation step (docs/ARCHITECTURE.md)"
+                   + (", layer 2 in int8" if int8 else ""))
 
 
 def build_generate_1layer(model, gibbs: int, weights_dtype=np.float32) -> onnx.ModelProto:

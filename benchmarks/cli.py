@@ -1,0 +1,34 @@
+"""``vpigeon bench WHAT``: the project's benchmarks, one dispatch table.
+
+Each entry maps a benchmark name to ``(module, help)``; the module exposes
+``main(argv) -> int`` with ``argv[0]`` the full command (``"vpigeon bench model"``).
+Add a benchmark by adding one line to :data:`BENCHMARKS`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "model": ("benchmarks.model_step", "latency of one CRBM generation / fill-in step vs the physical floor"),
+    "train": ("benchmarks.train_speed", "CRBM training throughput"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: vpigeon bench WHAT [ARGS...]", "", "benchmarks:"]
+    lines += [f"  {name:<8}  {help_}" for name, (_, help_) in BENCHMARKS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    args = list(argv[1:])
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0
+    if args[0] not in BENCHMARKS:
+        print(f"error: unknown benchmark {args[0]!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(BENCHMARKS[args[0]][0])
+    return int(module.main([f"{argv[0]} {args[0]}", *args[1:]]) or 0)

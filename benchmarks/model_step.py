@@ -1,0 +1,316 @@
+"""``vpigeon bench model``: latency of one model step, against the machine's physical floor.
+
+Paths timed, each for ``--steps`` steps (10,000 by default) in one process:
+
+- ``numpy_reference``: ``model_export.inference.generate_step_2layer`` (float64);
+- ``onnx_first_built``: ``generate.onnx`` (float32 arithmetic) with
+  ``InferenceSession.run`` and dict feeds, history rolled with numpy;
+- ``runtime_float32`` / ``runtime_int8``: ``controller.runtime_model.RuntimeModel``
+  (IOBinding, ring buffers), the whole step on the critical path;
+- ``runtime_int8_pipelined``: the rig's way: ``step_generate`` (critical path,
+  tick -> pose ready) with the frame prepared by ``prepare_generate`` after the
+  previous one; total CPU per frame = both calls (thread CPU time);
+- ``fillin_runtime``: ``step_fillin`` with both feet missing; ``fillin_scipy_cg``:
+  the scipy CG reference (``model_export.fillin.free_energy_fill``).
+
+The floor is measured in the same run: DRAM read bandwidth (streaming a
+256 MB array), single-thread float32 GEMM throughput (numpy/BLAS) and int8
+GEMM throughput (onnxruntime MatMulInteger). A path's floor is
+``max(weight bytes read per step / bandwidth, 2 * MACs per step / throughput)``.
+The machine is shared and noisy: compare paths within one run only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_STEPS = 10_000
+
+
+def _parser(prog: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="latency of one CRBM generation / fill-in step")
+    p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="steps per path (default 10000)")
+    p.add_argument("--json", help="write all results to this JSON file")
+    p.add_argument("--model", help="model directory (vpigeon train --out); default: random paper-size "
+                   "parameters (2 layers, 600/600 hidden, order 12; timing does not depend on the values)")
+    p.add_argument("--reference-steps", type=int, default=None,
+                   help="steps of the slow numpy/scipy references (default: --steps)")
+    return p
+
+
+def percentiles_us(ns: np.ndarray) -> dict:
+    """median, p99, p99.9, max of ``ns`` (int64 ns), in microseconds."""
+    us = ns.astype(np.float64) / 1e3
+    return {"n": int(us.size), "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
+            "p99_9_us": float(np.percentile(us, 99.9)), "max_us": float(us.max())}
+
+
+def time_calls(fn, steps: int, warmup: int = 20) -> np.ndarray:
+    """Wall time (ns) of ``steps`` calls of ``fn()``, GC off, into a preallocated array."""
+    for _ in range(warmup):
+        fn()
+    out = np.empty(steps, np.int64)
+    clock = time.perf_counter_ns
+    gc.collect()
+    gc.disable()
+    try:
+        for i in range(steps):
+            t0 = clock()
+            fn()
+            out[i] = clock() - t0
+    finally:
+        gc.enable()
+    return out
+
+
+class Floor:
+    """Machine limits measured in this run (one thread).
+
+    Attributes
+    ----------
+    dram_read_GBps : float
+        Best of streaming reads of a 256 MB array.
+    gemm : dict
+        GEMM throughput in G(FL)OP/s by kind: "float32", "float64", "int8".
+    """
+
+    def __init__(self, dram_read_GBps: float, gemm: dict):
+        self.dram_read_GBps, self.gemm = dram_read_GBps, gemm
+
+    def floor_us(self, cost: dict, kind: str) -> float:
+        mem_s = cost["weight_bytes"][kind] / (self.dram_read_GBps * 1e9)
+        compute_s = 2 * cost["macs"] / (self.gemm[kind] * 1e9)
+        return 1e6 * max(mem_s, compute_s)
+
+    def as_dict(self) -> dict:
+        return {"dram_read_GBps": self.dram_read_GBps, "sgemm_GFLOPs": self.gemm["float32"],
+                "dgemm_GFLOPs": self.gemm["float64"], "int8_GOPs": self.gemm["int8"]}
+
+
+def _dram_read_GBps(repeats: int = 5) -> float:
+    big = np.ones(64 * 2**20, np.float32)                 # 256 MB, far beyond the caches
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        np.dot(big, big)                                   # BLAS sdot: one streaming read
+        best = min(best, time.perf_counter_ns() - t0)
+    return big.nbytes / best
+
+
+def _gemm_rate(kind: str, n: int = 512, repeats: int = 5) -> float:
+    """Single-thread onnxruntime GEMM (n x n x n) throughput in G(FL)OP/s."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    if kind == "int8":
+        a = rng.integers(0, 255, (n, n)).astype(np.uint8)
+        b = rng.integers(-127, 127, (n, n)).astype(np.int8)
+        op, elem, out_elem = "MatMulInteger", TensorProto.UINT8, TensorProto.INT32
+    else:
+        a = rng.random((n, n)).astype(kind)
+        b = rng.random((n, n)).astype(kind)
+        op = "MatMul"
+        elem = out_elem = TensorProto.FLOAT if kind == "float32" else TensorProto.DOUBLE
+    graph = helper.make_graph([helper.make_node(op, ["a", "b"], ["y"])], "gemm",
+                              [helper.make_tensor_value_info("a", elem, [n, n])],
+                              [helper.make_tensor_value_info("y", out_elem, [n, n])],
+                              [numpy_helper.from_array(b, "b")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    ns = time_calls(lambda: sess.run(None, {"a": a}), repeats, warmup=2)
+    return 2 * n**3 / ns.min()
+
+
+def measure_floor() -> Floor:
+    return Floor(_dram_read_GBps(), {k: _gemm_rate(k) for k in ("float32", "float64", "int8")})
+
+
+def step_cost(model, gibbs: int = 30, fillin_iters: int = 10) -> dict:
+    """Weight bytes read and multiply-accumulates of one step, by path kind.
+
+    Generation reads layer 2's ``[A|B]`` (N2 H1 x (H1+H2)), ``W2`` and
+    ``W2^T`` (the graphs keep both layouts; the float64 reference one) and
+    layer 1's ``A`` and ``W``; the Gibbs loop does 2 (K + 1) products with W2.
+    Fill-in reads layer 1's ``[A|B]``, ``W``, ``W^T``.
+    """
+    l1, l2 = model.layer1, model.layer2
+    V, H1 = l1.W.shape
+    H2, N, N2 = l2.n_hidden, l1.order, l2.order
+    big = N2 * H1 * (H1 + H2)
+    small = N * V * V + H1 * V
+    gen_macs = big + 2 * (gibbs + 1) * H1 * H2 + small
+    fill_macs = N * V * (V + H1) + fillin_iters * 4 * V * H1
+    fill_bytes = 4 * (N * V * (V + H1) + 2 * V * H1)
+    return {"generate": {"macs": gen_macs,
+                         "weight_bytes": {"float32": 4 * (big + 2 * H1 * H2 + small),
+                                          "int8": big + 2 * H1 * H2 + 4 * small,
+                                          "float64": 8 * (big + H1 * H2 + small)}},
+            "fillin": {"macs": fill_macs,
+                       "weight_bytes": {"float32": fill_bytes, "int8": fill_bytes,
+                                        "float64": 2 * fill_bytes}}}
+
+
+def random_paper_model(seed: int = 0):
+    from model_export.params import CRBMModel, init_params
+
+    rng = np.random.default_rng(seed)
+    l1 = init_params(24, 600, 12, rng, scale=0.05)
+    l2 = init_params(600, 600, 12, rng, visible="binary", scale=0.05)
+    return CRBMModel(l1, l2, np.zeros(24), np.ones(24), rng.standard_normal((24, 24)) * 0.5,
+                     {"fps": 120.0, "init_scale": 0.01})
+
+
+def numpy_reference_step(model):
+    """A closure doing one numpy reference step with history update (float64)."""
+    from model_export.inference import generate_step_2layer
+
+    rng = np.random.default_rng(1)
+    v_past = np.asarray(model.seed_history[-12:][::-1], np.float64).copy()
+    h1_past = rng.random((model.layer2.order, model.layer1.n_hidden))
+    K, H2 = 30, model.layer2.n_hidden
+
+    def step():
+        v, h1 = generate_step_2layer(model, v_past, h1_past, rng.random((K, H2)))
+        v_past[1:] = v_past[:-1].copy()
+        v_past[0] = v
+        h1_past[1:] = h1_past[:-1].copy()
+        h1_past[0] = h1
+    return step
+
+
+def onnx_first_built_step(bundle_dir: Path):
+    """A closure doing one step the first way it was built: run() with dict feeds."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    sess = ort.InferenceSession(str(bundle_dir / "generate.onnx"), so, providers=["CPUExecutionProvider"])
+    with np.load(bundle_dir / "seed.npz") as z:
+        state = {"v_past": z["v_past"].copy(), "h1_past": z["h1_past"].copy()}
+    rng = np.random.default_rng(2)
+    K, H2 = sess.get_inputs()[2].shape
+
+    def step():
+        v, h1, _ = sess.run(None, {**state, "u": rng.random((K, H2), dtype=np.float32)})
+        state["v_past"] = np.concatenate([v[None], state["v_past"][:-1]])
+        state["h1_past"] = np.concatenate([h1[None], state["h1_past"][:-1]])
+    return step
+
+
+def pipelined_frames(rt, steps: int) -> dict:
+    """Critical path (step_generate, prepared) and total CPU per frame (thread time)."""
+    out = np.zeros(24, np.float32)
+    crit = np.empty(steps, np.int64)
+    cpu = np.empty(steps, np.int64)
+    wall, cpu_clock = time.perf_counter_ns, time.thread_time_ns
+    rt.prepare_generate()
+    gc.collect()
+    gc.disable()
+    try:
+        for i in range(steps):
+            c0 = cpu_clock()
+            t0 = wall()
+            rt.step_generate(out)          # tick -> pose ready
+            crit[i] = wall() - t0
+            rt.prepare_generate()          # after the swap, off the critical path
+            cpu[i] = cpu_clock() - c0
+    finally:
+        gc.enable()
+    return {"critical_path": percentiles_us(crit), "cpu_per_frame": percentiles_us(cpu)}
+
+
+def fillin_paths(model, rt, steps: int, ref_steps: int) -> dict:
+    from model_export.crbm import dynamic_biases
+    from model_export.fillin import free_energy_fill
+
+    known = np.arange(24) < 12                       # both feet missing
+    frame = np.zeros(24, np.float32)
+    rt.reset(3)
+    rt.step_generate(frame)
+    partial = frame.copy()
+    out = np.zeros(24, np.float32)
+    runtime = time_calls(lambda: rt.step_fillin(partial, known, out), steps)
+    l1 = model.layer1
+    past = np.asarray(model.seed_history[-12:][::-1], np.float64).reshape(1, -1)
+    bv, bh = dynamic_biases(l1, past)
+    start = np.where(known, model.seed_history[-1], model.seed_history[-1])[None]
+    ref = time_calls(lambda: free_energy_fill(l1, bv, bh, start, known), ref_steps, warmup=3)
+    return {"fillin_runtime": percentiles_us(runtime), "fillin_scipy_cg": percentiles_us(ref)}
+
+
+def run_benchmark(model, steps: int, ref_steps: int) -> dict:
+    from controller.runtime_model import RuntimeModel
+    from model_export.export import export_model
+
+    floor = measure_floor()
+    results: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        bundle = Path(tmp) / "bundle"
+        export_model(model, bundle, weights="float16", int8=True)
+        results["numpy_reference"] = percentiles_us(time_calls(numpy_reference_step(model), ref_steps, 3))
+        results["onnx_first_built"] = percentiles_us(time_calls(onnx_first_built_step(bundle), steps))
+        rts = {p: RuntimeModel.load(bundle, precision=p) for p in ("float32", "int8")}
+        for precision, rt in rts.items():
+            out = np.zeros(24, np.float32)
+            results[f"runtime_{precision}"] = percentiles_us(time_calls(lambda: rt.step_generate(out), steps))
+        results["runtime_int8_pipelined"] = pipelined_frames(rts["int8"], steps)
+        results.update(fillin_paths(model, rts["float32"], steps, ref_steps))
+    cost = step_cost(model)
+    for name, r in results.items():
+        kind = "int8" if "int8" in name else ("float64" if name in ("numpy_reference", "fillin_scipy_cg")
+                                              else "float32")
+        path_floor = floor.floor_us(cost["fillin" if name.startswith("fillin") else "generate"], kind)
+        for leaf in (r.values() if "critical_path" in r else [r]):
+            leaf["floor_us"] = path_floor
+            leaf["median_over_floor"] = leaf["median_us"] / path_floor
+    return {"results": results, "floor": floor.as_dict(), "cost": cost}
+
+
+def machine() -> dict:
+    return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+            "load_avg_1min": os.getloadavg()[0], "python": platform.python_version()}
+
+
+def format_table(report: dict) -> str:
+    lines = [f"{'path':<34}{'median':>9}{'p99':>9}{'p99.9':>9}{'max':>9}{'floor':>8}{'x floor':>8}   (us)"]
+    for name, r in report["results"].items():
+        leaves = [(f"{name}.{k}", v) for k, v in r.items()] if "critical_path" in r else [(name, r)]
+        for label, x in leaves:
+            lines.append(f"{label:<34}{x['median_us']:>9.0f}{x['p99_us']:>9.0f}{x['p99_9_us']:>9.0f}"
+                         f"{x['max_us']:>9.0f}{x['floor_us']:>8.0f}{x['median_over_floor']:>8.1f}")
+    f = report["floor"]
+    lines.append(f"floor: DRAM read {f['dram_read_GBps']:.1f} GB/s, float32 GEMM {f['sgemm_GFLOPs']:.1f} "
+                 f"GFLOP/s, int8 GEMM {f['int8_GOPs']:.1f} GOP/s (1 thread)")
+    ref, fast = report["results"]["numpy_reference"], report["results"]["runtime_int8"]
+    lines.append(f"speed-up of runtime_int8 over numpy_reference (median): "
+                 f"{ref['median_us'] / fast['median_us']:.1f}x")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    args = _parser(argv[0]).parse_args(argv[1:])
+    if args.model:
+        from model_export.inference import load_model
+        model, source = load_model(args.model), args.model
+    else:
+        model, source = random_paper_model(), "random paper-size parameters"
+    ref_steps = args.reference_steps or args.steps
+    report = run_benchmark(model, args.steps, ref_steps)
+    report.update(machine=machine(), model=source, steps=args.steps, reference_steps=ref_steps)
+    print(format_table(report))
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    return 0
