@@ -61,8 +61,9 @@ def _progress(name: str, series: np.ndarray) -> np.ndarray:
     return series
 
 
-def detect_phases(progress: np.ndarray, fps: float, smooth_s: float = 0.05,
-                  min_gap_s: float = 0.03, prominence: float = 0.1) -> np.ndarray:
+def detect_phases(progress: np.ndarray, fps: float, smooth_s: float = 0.1,
+                  min_gap_s: float = 0.15, prominence: float = 0.3,
+                  edge_fraction: float = 0.25) -> np.ndarray:
     """Label each frame hold / thrust / unassigned from 2nd-derivative extrema.
 
     Parameters
@@ -76,6 +77,10 @@ def detect_phases(progress: np.ndarray, fps: float, smooth_s: float = 0.05,
         Minimum time between two extrema of the same kind, seconds.
     prominence : float
         Minimum peak prominence, as a fraction of the std of the derivative.
+    edge_fraction : float
+        A hold stretch (minimum -> maximum) is trimmed to where
+        ``|d2| <= edge_fraction * max(|d2|)`` of its two extrema: the head
+        has levelled off; trimmed frames stay unassigned.
 
     Returns
     -------
@@ -92,13 +97,28 @@ def detect_phases(progress: np.ndarray, fps: float, smooth_s: float = 0.05,
     gap = max(1, int(round(min_gap_s * fps)))
     maxima, _ = find_peaks(d2, distance=gap, prominence=scale)
     minima, _ = find_peaks(-d2, distance=gap, prominence=scale)
-    events = sorted([(i, 1) for i in maxima] + [(i, -1) for i in minima])
+    events = _alternating(sorted([(i, 1) for i in maxima] + [(i, -1) for i in minima]), d2)
     for (a, kind_a), (b, kind_b) in zip(events[:-1], events[1:]):
-        if kind_a == -1 and kind_b == 1:
-            labels[a:b] = HOLD
-        elif kind_a == 1 and kind_b == -1:
+        if kind_a == 1:
             labels[a:b] = THRUST
+            continue
+        level = edge_fraction * max(abs(d2[a]), abs(d2[b]))
+        flat = np.flatnonzero(np.abs(d2[a:b]) <= level)
+        if flat.size:
+            labels[a + flat[0]:a + flat[-1] + 1] = HOLD
     return labels
+
+
+def _alternating(events: list, d2: np.ndarray) -> list:
+    """Merge runs of same-kind extrema, keeping the strongest, so kinds alternate."""
+    out: list = []
+    for index, kind in events:
+        if out and out[-1][1] == kind:
+            if abs(d2[index]) > abs(d2[out[-1][0]]):
+                out[-1] = (index, kind)
+        else:
+            out.append((index, kind))
+    return out
 
 
 def stretches(labels: np.ndarray, phase: int) -> list[tuple[int, int]]:
