@@ -33,12 +33,15 @@ _RIG_COMMANDS = {
     "ctl": ("controller.cli_ctl", "control a running daemon: status, start, mode, stop, shutdown"),
     "session": ("controller.cli_session", "summarise or export a session log"),
     "replay": ("controller.cli_replay", "regenerate a session and verify it bit for bit"),
+    "preview": ("controller.cli_preview", "render a clip of the pigeon headless (.mp4, .gif, .png)"),
 }
 _CALIBRATION_COMMANDS = {
+    "calibrate": ("calibration.cli", "calibrate the display: geometry, gamma, photodiode latency, clock, show"),
 }
 _DEPLOY_COMMANDS = {
 }
 _BENCH_COMMANDS = {
+    "bench": ("benchmarks.cli", "benchmarks: `vpigeon bench model|train ...` (see `vpigeon bench --help`)"),
 }
 
 #: every subcommand, in the order the help lists them
