@@ -29,6 +29,10 @@ def daemon_session(tmp_path_factory, rig_bundle):
     require_egl()
     tmp = tmp_path_factory.mktemp("daemon")
     cfg = write_config(tmp, rig_bundle)
+    from model_export import container
+    from model_export.synth import synthesize
+    trial = tmp / "trial.npz"
+    container.save(trial, synthesize(240, seed=3).data)  # occluded feet: filled in online
     notify = NotifyListener(tmp / "notify.sock")
     proc = start_daemon(cfg, notify=str(tmp / "notify.sock"), watchdog_usec=200_000)
     sock = tmp / "ctl.sock"
@@ -45,8 +49,10 @@ def daemon_session(tmp_path_factory, rig_bundle):
         wait_frames(sock, stall_frame + 160)
         facts["regen"] = request(sock, "mode", mode="generate", seed=3)
         wait_frames(sock, stall_frame + 220)
+        facts["playback"] = request(sock, "mode", mode="playback", trial=str(trial))
+        wait_frames(sock, stall_frame + 300)
         facts["blank"] = request(sock, "mode", mode="blank")
-        wait_frames(sock, stall_frame + 240)
+        wait_frames(sock, stall_frame + 320)
         facts["bad"] = request(sock, "mode", mode="fly")
         facts["ctl_rc"] = ctl_main(["ctl", "--socket", str(sock), "status"])
         facts["stop"] = request(sock, "stop")
@@ -64,7 +70,7 @@ def daemon_session(tmp_path_factory, rig_bundle):
 def test_control_socket_and_commands(daemon_session):
     f = daemon_session
     assert f["socket_mode"] == 0o660
-    for key in ("start", "stall", "hold", "regen", "blank", "stop"):
+    for key in ("start", "stall", "hold", "regen", "playback", "blank", "stop"):
         assert f[key]["ok"], (key, f[key])
     assert not f["bad"]["ok"] and "fly" in f["bad"]["error"]
     assert f["ctl_rc"] == 0
@@ -135,7 +141,7 @@ def test_sync_join_and_summary(daemon_session):
     assert s["sync"]["present_to_photodiode"]["p50_us"] == pytest.approx(3000, abs=500)
     events = read_events(session)
     modes = [e["detail"]["mode"] for e in events if e["kind"] == "mode"]
-    assert modes == ["generate", "hold", "generate", "blank"]
+    assert modes == ["generate", "hold", "generate", "playback", "blank"]
     assert read_meta(session)["seed"] == 7
 
 
