@@ -24,7 +24,7 @@ from typing import NamedTuple
 from firmware_bridge import messages as m
 from firmware_bridge.clocksync import ClockSync
 from firmware_bridge.hostlink import LinkCounters, LinkReader
-from firmware_bridge.pulses import BUSY, QUEUE_OVERFLOW, REJECTED, STALE, AckTracker, MissingPulse, PulseRing
+from firmware_bridge.pulses import BUSY, DISCONNECTED, QUEUE_OVERFLOW, REJECTED, STALE, AckTracker, MissingPulse, PulseRing
 from firmware_bridge.transports import DisconnectedError, Transport, open_transport
 from vpigeon.errors import DeviceError
 
@@ -193,15 +193,14 @@ class SyncClient:
 
     def _discard_stale(self) -> None:
         """While the link is down, requests older than ``stale_ms`` are dropped (recorded)."""
-        now = self.clock.now_ns()
-        while len(self._ring):
-            item = self._ring.pop()
-            if item is None:
-                return
-            if self._stale_ns and now - item[1] <= self._stale_ns:
-                self._ring.push(*item)  # still fresh: put it back (order kept: it was the oldest)
-                return
-            self.acks.record_missing(item[0], STALE)
+        if self._stale_ns:
+            for frame_id in self._ring.drop_older_than(self.clock.now_ns() - self._stale_ns):
+                self.acks.record_missing(frame_id, STALE)
+
+    def _on_link_up(self, connect_started_ns: int) -> None:
+        """Called by the reader after each (re)connect: requests from before it are not sent late."""
+        for frame_id in self._ring.drop_older_than(connect_started_ns):
+            self.acks.record_missing(frame_id, DISCONNECTED)
 
     # --- events from the reader (called by LinkReader) -------------------
     def _on_ack(self, msg: m.Ack, device_us: int, rx_ns: int) -> None:

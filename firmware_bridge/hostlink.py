@@ -143,6 +143,7 @@ class LinkReader:
 
     def _try_connect(self) -> bool:
         tr = self.client.transport
+        started_ns = self.client.clock.now_ns()
         try:
             tr.close()
             tr.open()
@@ -163,6 +164,7 @@ class LinkReader:
             if self.counters.connects:
                 self.counters.reconnects += 1
             self.counters.connects += 1
+            self.client._on_link_up(started_ns)
             self.up.set()
         return True
 

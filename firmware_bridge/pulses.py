@@ -75,6 +75,16 @@ class PulseRing:
             self._count -= 1
             return int(self._frame[i]), int(self._t_ns[i])
 
+    def drop_older_than(self, t_ns: int) -> list[int]:
+        """Remove the entries enqueued before ``t_ns``; return their frame ids (oldest first)."""
+        out = []
+        with self._lock:
+            while self._count and self._t_ns[self._head] < t_ns:
+                out.append(int(self._frame[self._head]))
+                self._head = (self._head + 1) % self.capacity
+                self._count -= 1
+        return out
+
     def pop_all(self) -> list[int]:
         """Remove everything; return the frame ids (oldest first)."""
         out = []

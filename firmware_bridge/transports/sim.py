@@ -185,6 +185,13 @@ class SimTransport:
             self.disconnect_after = 0  # once
             self.unplug(now)
 
+    def inject(self, wire: bytes) -> None:
+        """Fault injection: the device sends these raw bytes to the host now (after the link latency)."""
+        with self._cond:
+            self._last_out_ns = max(self._clock.now_ns() + self._delay_ns(), self._last_out_ns)
+            self._outbound.append((self._last_out_ns, bytes(wire)))
+            self._cond.notify_all()
+
     def unplug(self, now: int | None = None) -> None:
         """Pull the cable now: I/O raises DisconnectedError until ``reconnect_ms`` have passed."""
         with self._cond:

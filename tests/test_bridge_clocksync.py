@@ -1,0 +1,74 @@
+"""Unwrapping of device timestamps and the PING/PONG clock sync (firmware_bridge.clocksync)."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from firmware_bridge.clocksync import ClockSync, PingSample, Unwrapper32
+
+
+@given(st.integers(0, 2**32 - 1), st.lists(st.integers(0, 2**31 - 1), min_size=1, max_size=50))
+def test_unwrap_recovers_64_bit_time(t0, steps):
+    u = Unwrapper32()
+    t = t0
+    assert u.unwrap(t0) == t0
+    for step in steps:
+        t += step
+        assert u.unwrap(t % 2**32) == t
+
+
+def test_unwrap_slightly_older_timestamp_maps_before_not_after():
+    u = Unwrapper32()
+    u.unwrap(2**32 - 10)
+    assert u.unwrap(5) == 2**32 + 5  # wrapped forward
+    assert u.unwrap(2**32 - 3) == 2**32 - 3  # older than newest, across the wrap: before it
+    assert u.unwrap(20) == 2**32 + 20
+
+
+def _exchanges(n, offset_us, drift_ppm, seed, span_s=20.0):
+    """Synthetic PING/PONG samples: one-way delays 100 µs + exponential queueing, asymmetric."""
+    rng = random.Random(seed)
+    rate = 1 + drift_ppm * 1e-6
+    out = []
+    for i in range(n):
+        h0 = 10**12 + int(i * span_s / n * 1e9)
+        d_up = 100_000 + int(rng.expovariate(1 / 300_000))
+        turnaround = 30_000
+        d_down = 100_000 + int(rng.expovariate(1 / 300_000))
+        t1 = offset_us + int((h0 + d_up) * rate) // 1000
+        t2 = t1 + turnaround // 1000
+        h3 = h0 + d_up + turnaround + d_down
+        out.append(PingSample(h0, t1, t2, h3))
+    return out
+
+
+@pytest.mark.parametrize("drift_ppm", [0.0, 80.0, -250.0])
+def test_clock_sync_recovers_offset_and_drift(drift_ppm):
+    cs = ClockSync()
+    offset_us, rate = 3_000_000_000, 1 + drift_ppm * 1e-6
+    for s in _exchanges(64, offset_us, drift_ppm, seed=int(drift_ppm)):
+        cs.add(s)
+    assert cs.ready and cs.n_samples == 64
+    assert abs(cs.drift_ppm - drift_ppm) < 20
+    for host_ns in (10**12 + 5 * 10**9, 10**12 + 19 * 10**9):
+        dev_us = offset_us + int(host_ns * rate) // 1000
+        err = abs(cs.to_host_ns(dev_us) - host_ns)
+        assert err <= cs.uncertainty_ns + 1000, (err, cs.uncertainty_ns)
+    assert 100_000 <= cs.uncertainty_ns < 400_000
+
+
+def test_clock_sync_single_sample_and_reset():
+    cs = ClockSync()
+    assert cs.to_host_ns(5) == -1 and cs.uncertainty_ns == float("inf")
+    cs.add(PingSample(1_000_000, 500, 510, 1_300_000))
+    assert cs.ready and cs.min_rtt_ns == 290_000
+    # midpoint 1.15 ms host <-> 505 µs device
+    assert cs.to_host_ns(505) == 1_150_000
+    cs.add(PingSample(10, 0, 0, 5))  # impossible (negative RTT): ignored
+    assert cs.n_samples == 1
+    cs.reset()
+    assert not cs.ready
