@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
+from controller.render.mesh import rot_y
 from controller.render.pigeon_model import (
     BODY_BONE, BONE_COUNT, HEAD_BONE, LEG_FIRST_BONE, NECK_FIRST_BONE, NECK_RINGS,
     PigeonDimensions, build_pigeon_mesh,
@@ -26,7 +27,7 @@ def _apply(M: np.ndarray, p) -> np.ndarray:
 
 poses = st.builds(
     lambda x, y, heading, pitch, hx, hz, hyaw, lf, rf, lift: compose_pose(
-        (x, y), heading, body_pitch_deg=pitch,
+        (x, y), heading, body_pitch_deg=pitch - 25.0,
         head=LocalPart((hx, 0.0, hz), hyaw, 0.0),
         left_foot=LocalPart((lf, 24.0, 0.0)), right_foot=LocalPart((rf, -24.0, lift), 0.0, 20.0)),
     st.floats(-2000, 2000), st.floats(-2000, 2000), st.floats(-180, 180), st.floats(-20, 20),
@@ -39,10 +40,12 @@ poses = st.builds(
 def test_rigid_bones_are_the_segment_poses(pose):
     pos, rot = pose
     bones = PigeonSkeleton().update(pos, rot)
+    unpitch = rot_y(-DIMS.body_frame_pitch_deg)
     for bone, seg in ((BODY_BONE, 0), (HEAD_BONE, 1), (LEG_FIRST_BONE + 2, 2),
                       (LEG_FIRST_BONE + 5, 3)):
         M = _matrix(bones, bone)
-        np.testing.assert_allclose(M[:3, :3], rot[seg], atol=1e-6)
+        expected = rot[seg] @ unpitch if bone == BODY_BONE else rot[seg]
+        np.testing.assert_allclose(M[:3, :3], expected, atol=1e-6)
         np.testing.assert_allclose(M[:3, 3], pos[seg], atol=1e-3)
         np.testing.assert_allclose(M[3], [0, 0, 0, 1])
 
@@ -53,6 +56,7 @@ def test_legs_run_from_hip_to_ankle_and_the_heel_bends_backwards(pose):
     pos, rot = pose
     bones = PigeonSkeleton().update(pos, rot)
     body = _matrix(bones, BODY_BONE)
+    unpitch = rot_y(-DIMS.body_frame_pitch_deg)
     for side, first in ((1.0, LEG_FIRST_BONE), (-1.0, LEG_FIRST_BONE + 3)):
         hip = _apply(body, (DIMS.hip_mm[0], side * DIMS.hip_mm[1], DIMS.hip_mm[2]))
         ankle = _apply(_matrix(bones, first + 2), DIMS.ankle_mm)
@@ -62,7 +66,7 @@ def test_legs_run_from_hip_to_ankle_and_the_heel_bends_backwards(pose):
         np.testing.assert_allclose(tarsus[:3, 3], heel, atol=1e-3)
         np.testing.assert_allclose(_apply(tarsus, (DIMS.tarsus_mm, 0, 0)), ankle, atol=1e-2)
         mid = 0.5 * (hip + ankle)
-        assert (heel - mid) @ rot[0][:, 0] <= 1e-3          # heel behind the hip-ankle line
+        assert (heel - mid) @ (rot[0] @ unpitch)[:, 0] <= 1e-3   # heel behind the hip-ankle line
         for M in (tibia, tarsus):                            # y, z orthonormal, x along bone
             R = M[:3, :3]
             np.testing.assert_allclose(R[:, 1:].T @ R[:, 1:], np.eye(2), atol=1e-5)

@@ -6,8 +6,11 @@ to one bone (rigid skinning). Per frame only the bone matrices change
 
 Segment frames (docs/ARCHITECTURE.md): x forward, y left, z up, mm.
 
-- **body** origin: the centre of the torso. The torso is tipped nose-up by
-  ``PigeonDimensions.body_pitch_deg`` in the mesh, as a standing pigeon's is.
+- **body** origin: the centre of the torso. The body segment frame of the
+  data is itself pitched nose-up (``PigeonDimensions.body_frame_pitch_deg``,
+  -25° as in the synthetic pigeon); the renderer undoes that constant pitch
+  and builds the torso, neck base and hips in the level "anatomy" frame, with
+  the torso tipped nose-up by ``body_pitch_deg`` as a standing pigeon's is.
 - **head** origin: the centre of the skull; x points along the beak.
 - **foot** origin: the point where the toes meet, on the sole (z = 0 of the
   foot frame is the ground for a planted foot); x points along the middle toe.
@@ -38,7 +41,9 @@ BONE_COUNT = LEG_FIRST_BONE + 6
 class PigeonDimensions:
     """Anatomical attachment points and sizes (mm, degrees), in segment frames."""
 
-    body_pitch_deg: float = -18.0                    # torso nose-up tilt in the body frame
+    body_frame_pitch_deg: float = -25.0              # pitch of the body segment frame itself in a
+                                                     # standing bird (nose-up; as model_export.synth)
+    body_pitch_deg: float = -18.0                    # torso nose-up tilt in the level anatomy frame
     neck_base_mm: tuple = (52.0, 0.0, 24.0)          # body frame: where the neck leaves the torso
     neck_base_dir: tuple = (0.55, 0.0, 1.0)          # body frame: neck direction at the base
     neck_end_mm: tuple = (-6.0, 0.0, -9.0)           # head frame: where the neck enters the skull

@@ -35,8 +35,11 @@ STANDING_RIGHT = LocalPart((4.0, -24.0, 0.0), -8.0)
 BODY_HEIGHT_MM = 92.0
 
 
+BODY_FRAME_PITCH_DEG = -25.0   # the body segment frame is pitched nose-up (model_export.synth)
+
+
 def compose_pose(xy_mm=(0.0, 0.0), heading_deg: float = 0.0, body_z_mm: float = BODY_HEIGHT_MM,
-                 body_pitch_deg: float = 0.0, head: LocalPart = STANDING_HEAD,
+                 body_pitch_deg: float = BODY_FRAME_PITCH_DEG, head: LocalPart = STANDING_HEAD,
                  left_foot: LocalPart = STANDING_LEFT, right_foot: LocalPart = STANDING_RIGHT):
     """World segment poses from a body placement and parts in the heading frame.
 
@@ -64,7 +67,8 @@ def standing_pose(xy_mm=(0.0, 0.0), heading_deg: float = 0.0):
 def mid_step_pose(xy_mm=(0.0, 0.0), heading_deg: float = 0.0):
     """Mid-stride: left foot planted behind, right foot swinging forward and up, head thrust forward."""
     return compose_pose(
-        xy_mm, heading_deg, body_z_mm=BODY_HEIGHT_MM + 3.0, body_pitch_deg=3.0,
+        xy_mm, heading_deg, body_z_mm=BODY_HEIGHT_MM + 3.0,
+        body_pitch_deg=BODY_FRAME_PITCH_DEG + 3.0,
         head=LocalPart((92.0, 0.0, 72.0), 0.0, 10.0),
         left_foot=LocalPart((-22.0, 22.0, 0.0), 6.0),
         right_foot=LocalPart((34.0, -20.0, 20.0), -6.0, 25.0),

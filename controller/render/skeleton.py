@@ -7,7 +7,8 @@ float32 array laid out **column-major** (``bones[b, c, :]`` is column ``c``
 of bone ``b``'s 4×4 model matrix), ready for ``buffer.write`` into the
 shader's ``std140`` uniform block.
 
-- body, head, feet: the segment poses themselves;
+- body: the body segment pose with its constant frame pitch undone
+  (``PigeonDimensions.body_frame_pitch_deg``); head, feet: the segment poses;
 - neck: ``NECK_RINGS`` ring frames along a cubic Bézier from the body's neck
   base to the skull, tangent to both, each ring's x axis along the curve;
 - legs: two-bone IK from the hip (body frame) to the ankle (foot frame); the
@@ -21,6 +22,7 @@ import math
 
 import numpy as np
 
+from controller.render.mesh import rot_y
 from controller.render.pigeon_model import (
     BODY_BONE, BONE_COUNT, HEAD_BONE, LEG_FIRST_BONE, NECK_FIRST_BONE, NECK_RINGS,
     PigeonDimensions,
@@ -107,7 +109,9 @@ class PigeonSkeleton:
         self.bones = np.zeros((BONE_COUNT, 4, 4), dtype=np.float32)
         self.bones[:, 3, 3] = 1.0
         self._pos = np.zeros((4, 3))
-        self._rot = np.zeros((4, 3, 3))
+        self._rot_in = np.zeros((4, 3, 3))
+        self._rot = np.zeros((4, 3, 3))           # body row: anatomy frame (pitch undone)
+        self._unpitch = rot_y(-d.body_frame_pitch_deg)
         self._init_neck(d)
         self._init_legs(d)
 
@@ -160,7 +164,9 @@ class PigeonSkeleton:
         Returns :attr:`bones` (the same array every call).
         """
         np.copyto(self._pos, pos_mm)
-        np.copyto(self._rot, rot)
+        np.copyto(self._rot_in, rot)
+        np.copyto(self._rot, self._rot_in)
+        np.matmul(self._rot_in[0], self._unpitch, out=self._rot[0])
         for bone, seg in ((BODY_BONE, 0), (HEAD_BONE, 1)):
             self._write_rigid(self.bones[bone], seg)
         self._update_neck()
