@@ -55,7 +55,7 @@ _JOIN_PD = ("UPDATE frames SET photodiode_us = ?, photodiode_host_ns = ? WHERE f
             "SELECT frame_id FROM frames WHERE presented_ns >= 0 AND presented_ns <= ? "
             "AND patch_on = ? AND dropped = 0 AND photodiode_host_ns IS NULL "
             "ORDER BY presented_ns DESC LIMIT 1)")
-_PENDING_MAX_AGE_NS = 10_000_000_000
+_PENDING_MAX_AGE_S = 10.0
 
 
 def connect(path: str | Path, create: bool = False) -> sqlite3.Connection:
@@ -187,10 +187,10 @@ class SessionLog:
         if src is None:
             return
         if hasattr(src, "drain_acks"):
-            self._pending_acks.extend((int(r[0]), int(r[1]), _host_or_none(r[2]))
+            self._pending_acks.extend((int(r[0]), int(r[1]), _host_or_none(r[2]), 0)
                                       for r in src.drain_acks())
         if hasattr(src, "drain_photodiode"):
-            self._pending_pd.extend((int(r[0]), int(r[1]), _host_or_none(r[2]))
+            self._pending_pd.extend((int(r[0]), int(r[1]), _host_or_none(r[2]), 0)
                                     for r in src.drain_photodiode())
         connected = getattr(src, "connected", None)
         if connected is not None and connected != self._device_up:
@@ -200,16 +200,17 @@ class SessionLog:
             self._device_up = connected
 
     def _join_sync(self) -> None:
+        """Join pending sync records; each is ``(a, device_us, host_ns, flushes_waited)``."""
         keep = []
-        for frame_id, device_us, host_ns in self._pending_acks:
+        for frame_id, device_us, host_ns, age in self._pending_acks:
             cur = self._db.execute(_JOIN_ACK, (device_us, host_ns, frame_id))
             if cur.rowcount == 0:
-                keep.append((frame_id, device_us, host_ns))
+                keep.append((frame_id, device_us, host_ns, age + 1))  # its frame is not logged yet
         self._pending_acks = self._expire(keep, "unjoined_acks")
         keep = []
-        for edge, device_us, host_ns in self._pending_pd:
+        for edge, device_us, host_ns, age in self._pending_pd:
             if host_ns is None or host_ns - self._pd_offset_ns > self._last_presented_ns:
-                keep.append((edge, device_us, host_ns))  # unmapped yet, or its frame is not logged yet
+                keep.append((edge, device_us, host_ns, age + 1))  # unmapped yet, or frame not logged yet
                 continue
             cur = self._db.execute(_JOIN_PD, (device_us, host_ns, host_ns - self._pd_offset_ns, edge))
             if cur.rowcount == 0:
@@ -217,11 +218,9 @@ class SessionLog:
         self._pending_pd = self._expire(keep, "unjoined_photodiode")
 
     def _expire(self, pending: list, counter: str) -> list:
-        if self._final:
-            setattr(self, counter, getattr(self, counter) + len(pending))
-            return []
-        now = time.monotonic_ns()
-        fresh = [p for p in pending if p[2] is None or now - p[2] < _PENDING_MAX_AGE_NS]
+        """Give up on records pending for ~10 s of flushes (or all of them on the last flush)."""
+        max_age = 0 if self._final else int(_PENDING_MAX_AGE_S / self.flush_interval_s)
+        fresh = [p for p in pending if p[3] <= max_age]
         setattr(self, counter, getattr(self, counter) + len(pending) - len(fresh))
         return fresh
 
