@@ -1,0 +1,113 @@
+"""The C firmware's host build (vpigeon-fw-host) behind a pty, driven by SyncClient (issue 5, item 4b).
+
+Builds the binary with ``make -C firmware_bridge/firmware host`` (incremental)
+and skips locally / fails in CI when the C toolchain is missing.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from conftest import require, require_program
+from firmware_bridge import messages as m
+from firmware_bridge.host import SyncClient
+
+from test_bridge_client import accounted, run_frames, wait_for
+
+FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
+FW_HOST = FW_DIR / "build" / "vpigeon-fw-host"
+
+
+@pytest.fixture(scope="module")
+def fw_host_binary() -> Path:
+    require_program("make", "apt-get install -y make")
+    require("a C compiler (cc)", shutil.which("cc") is not None or shutil.which("gcc") is not None,
+            "apt-get install -y gcc")
+    build = subprocess.run(["make", "-C", str(FW_DIR), "host"], capture_output=True, text=True, timeout=120)
+    assert build.returncode == 0, build.stdout + build.stderr
+    assert FW_HOST.exists()
+    return FW_HOST
+
+
+class FwHost:
+    """A running vpigeon-fw-host; ``path`` is its pty."""
+
+    def __init__(self, binary: Path, edges: Path, *args: str):
+        self.edges_path = edges
+        self.proc = subprocess.Popen([str(binary), "--edges", str(edges), *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.path = self.proc.stdout.readline().strip()
+        assert self.path.startswith("/dev/"), self.proc.stderr.read()
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        return self.proc.wait(5)
+
+    def edges(self) -> list[tuple[int, int]]:
+        rows = [line.split(",") for line in self.edges_path.read_text().split()]
+        return [(int(t), int(level)) for t, level in rows]
+
+
+@pytest.fixture
+def fw(fw_host_binary, tmp_path):
+    dev = FwHost(fw_host_binary, tmp_path / "edges.csv", "--photodiode-latency-us", "7000",
+                 "--clock-offset-us", str(2**32 - 300_000))  # the device clock wraps 0.3 s after start
+    yield dev
+    dev.stop()
+
+
+def test_fw_host_pulses_match_pin_edges_and_clock_wraps(fw):
+    cfg = m.Config(pulse_width_us=500, heartbeat_ms=200)
+    with SyncClient(fw.path, config=cfg) as client:
+        assert client.info.proto_version == 1
+        run_frames(client, 90)  # 0.75 s at 120 Hz: crosses the 32-bit wrap
+        assert wait_for(lambda: accounted(client) == 90)
+        acks = client.drain_acks()
+        assert wait_for(lambda: client.link.counters.heartbeats >= 2)
+        c = client.counters()
+    assert fw.stop() == 0
+    assert [a.frame_id for a in acks] == list(range(90)) and c["acked"] == 90
+    assert acks[-1].device_us > 2**32 > acks[0].device_us  # unwrapped across the wrap
+    edges = fw.edges()
+    rising = [t for t, level in edges if level == 1]
+    falling = [t for t, level in edges if level == 0]
+    assert [a.device_us % 2**32 for a in acks] == rising[:90]  # ACK time == the timer's leading edge
+    assert all((f - r) % 2**32 == 500 for r, f in zip(rising, falling))
+    assert edges[-1][1] == 0  # STOP on close: output idle
+    assert c["crc_errors"] == c["malformed_bad_length"] == c["malformed_unknown_type"] == 0
+    host_ns = [a.host_ns for a in acks]
+    assert all(b > a for a, b in zip(host_ns, host_ns[1:]))  # mapping continuous over the wrap
+
+
+def test_fw_host_photodiode_and_clock_sync(fw):
+    with SyncClient(fw.path) as client:
+        run_frames(client, 40)
+        assert wait_for(lambda: client.link.counters.photodiode_events >= 40)
+        acks = {a.frame_id: a for a in client.drain_acks()}
+        pds = client.drain_photodiode()
+        unc_us = client.clock_sync.uncertainty_ns / 1e3
+        rtt_us = client.clock_sync.min_rtt_ns / 1e3
+    assert 0 < rtt_us < 20_000 and unc_us < 20_000
+    # the host build's simulated display: an edge 7 ms after each pulse's leading edge
+    delays = sorted(p.device_us - a.device_us for p, a in zip(pds, acks.values()))
+    assert delays[len(delays) // 2] == 7000
+
+
+def test_fw_host_killed_mid_run_is_counted_and_the_loop_continues(fw):
+    client = SyncClient(fw.path, stale_ms=20).open()
+    try:
+        run_frames(client, 20)
+        fw.proc.kill()
+        run_frames(client, 40, first=20)  # send_pulse never raises while the device is gone
+        assert wait_for(lambda: client.counters()["disconnects"] == 1)
+        assert wait_for(lambda: accounted(client) == 60)
+        missing = client.drain_missing()
+    finally:
+        client.close()
+    assert len(missing) >= 35 and all(p.frame_id >= 15 for p in missing)
+    assert {p.reason for p in missing} <= {"disconnected", "stale", "no_ack"}
