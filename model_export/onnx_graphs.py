@@ -31,7 +31,7 @@ from onnx import TensorProto, helper, numpy_helper
 OPSET = 17
 IR_VERSION = 8
 #: default fixed number of conjugate-gradient iterations of the fill-in graph
-DEFAULT_FILLIN_ITERS = 10
+DEFAULT_FILLIN_ITERS = 5
 #: the CG step is -g.d / max(d.H.d, CURVATURE_FLOOR * d.d); see build_fillin
 CURVATURE_FLOOR = 0.05
 
@@ -283,14 +283,17 @@ def _fe_grad(g: GraphBuilder, v: str, fe: dict) -> tuple[str, str]:
 def _cg_iteration(g: GraphBuilder, v: str, grad: str, s: str, d: str, fe: dict):
     """One Polak-Ribiere+ CG iteration with a Newton step along ``d``.
 
-    The Hessian of F is ``I - W diag(s(1-s)) W^T``; ``H d`` costs two small
-    products. The step length ``-g.d / max(d.H.d, c d.d)`` is exact for the
-    local quadratic model; the floor ``c`` keeps it bounded where F is not
-    convex along ``d`` (the Hessian's eigenvalues never exceed 1).
+    The Hessian of F is ``I - W diag(s(1-s)) W^T``, so the curvature along
+    ``d`` is ``d.d - sum(s(1-s) (d W)^2)`` (``d`` is zero on known dims). The
+    step ``-g.d / max(d.H.d, c d.d)`` is exact for the local quadratic model;
+    the floor ``c`` keeps it bounded where F is not convex along ``d`` (the
+    Hessian's eigenvalues never exceed 1).
     """
     s_slope = g.op("Mul", s, g.op("Sub", fe["one"], s))
-    hd = g.op("Sub", d, g.op("MatMul", g.op("Mul", s_slope, g.op("MatMul", d, fe["W"])), fe["WT"]))
-    curv = g.op("Max", _dot(g, d, g.op("Mul", hd, fe["m"])), g.op("Mul", _dot(g, d, d), fe["floor"]))
+    dw = g.op("MatMul", d, fe["W"])
+    dd = _dot(g, d, d)
+    curv = g.op("Sub", dd, _dot(g, s_slope, g.op("Mul", dw, dw)))
+    curv = g.op("Max", curv, g.op("Mul", dd, fe["floor"]))
     alpha = g.op("Div", g.op("Neg", _dot(g, grad, d)), g.op("Add", curv, fe["tiny"]))
     v = g.op("Add", v, g.op("Mul", alpha, d))
     grad_new, s = _fe_grad(g, v, fe)

@@ -171,3 +171,45 @@ def test_history_ring_is_a_newest_first_window(n, pushes):
         model = [[x, -x]] + model[:-1]
         assert ring.window.flags.c_contiguous
         np.testing.assert_array_equal(ring.window, np.array(model, np.float32))
+
+
+def test_int8_graph_is_close_to_float32_and_deterministic(tmp_path, model2):
+    export_model(model2, tmp_path / "b", weights="float32", int8=True)
+    f32, q8, q8b = (RuntimeModel.load(tmp_path / "b", precision=p) for p in ("float32", "int8", "auto"))
+    assert (f32.precision, q8.precision, q8b.precision) == ("float32", "int8", "int8")
+    for rt in (f32, q8, q8b):
+        rt.reset(9)
+    a, b = np.zeros(24, np.float32), np.zeros(24, np.float32)
+    f32.step_generate(a)
+    q8.step_generate(b)
+    std = f32.bundle.norm_std
+    # one step from the same state and noise: int8 error in normalised units
+    assert np.abs((a - b) / std).max() < 0.05
+    frames_q8 = generate_frames(q8, STEPS)
+    q8b.step_generate(b)
+    assert generate_frames(q8b, STEPS).tobytes() == frames_q8.tobytes()
+
+
+def test_int8_missing_is_refused(bundle2):
+    from vpigeon.errors import BundleError
+    with pytest.raises(BundleError, match="generate_int8"):
+        RuntimeModel.load(bundle2, precision="int8")
+    assert RuntimeModel.load(bundle2, precision="auto").precision == "float32"
+
+
+def test_bench_model_reports_every_path(tmp_path, model2, capsys):
+    import json
+
+    from benchmarks import model_step
+    report = model_step.run_benchmark(model2, steps=30, ref_steps=5)
+    assert set(report["results"]) == {"numpy_reference", "onnx_first_built", "runtime_float32", "runtime_int8",
+                                      "runtime_int8_pipelined", "fillin_runtime", "fillin_scipy_cg"}
+    leaves = [v for r in report["results"].values() for v in (r.values() if "critical_path" in r else [r])]
+    for x in leaves:
+        assert x["median_us"] <= x["p99_us"] <= x["p99_9_us"] <= x["max_us"]
+        assert x["floor_us"] > 0
+    f = report["floor"]
+    assert f["dram_read_GBps"] > 0 and f["sgemm_GFLOPs"] > 0 and f["int8_GOPs"] > 0
+    report.update(machine=model_step.machine())
+    json.dumps(report)
+    assert "numpy_reference" in model_step.format_table(report)
