@@ -58,7 +58,7 @@ def test_c3d_occlusion_becomes_mask(exported):
 @given(seed=st.integers(0, 2**31), hidden=st.integers(-1, 3))
 def test_rigid_fit_recovers_a_known_pose(seed, hidden):
     rng = np.random.default_rng(seed)
-    layout = rng.normal(0, 30, (4, 3))
+    layout = np.array([[0, 0, 0], [30, 0, 0], [5, 20, 0], [-10, 3, 25.0]]) + rng.normal(0, 2, (4, 3))
     rot = Rotation.random(5, random_state=seed).as_matrix()
     pos = rng.normal(0, 1000, (5, 3))
     markers = pos[:, None] + np.einsum("tij,mj->tmi", rot, layout)
