@@ -124,6 +124,10 @@ class SessionFactory:
                                       "model_step": 0})
         return run
 
+    def _display_latency_ms(self) -> float:
+        """Expected present-to-photodiode delay: the config's, else the calibration's, else 0."""
+        return self.cfg.sync.display_latency_ms or self.calibration.get("display_latency_ms", 0.0)
+
     def _open_log(self, args, mode, seed, schedule, ring):
         from controller.session_log import SessionLog
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
@@ -138,7 +142,7 @@ class SessionFactory:
                 "order": self.order, **self.extra_meta}
         return SessionLog(path, ring, meta, self.cfg.session.flush_interval_s,
                           sync_source=self.device,
-                          display_latency_ns=int(self.cfg.sync.display_latency_ms * 1e6),
+                          display_latency_ns=int(self._display_latency_ms() * 1e6),
                           period_ns=schedule.period_ns).start()
 
 
@@ -157,7 +161,15 @@ def open_target(cfg: RigConfig, clock):
         from controller.render.headless import HeadlessTarget
         return HeadlessTarget(size, settings, clock=clock)
     from controller.render.window import WindowTarget
-    return WindowTarget(monitor=cfg.display.monitor, settings=settings)
+    monitor = cfg.display.monitor
+    target = WindowTarget(monitor=int(monitor) if monitor.isdigit() else (monitor or 0),
+                          settings=settings, clock=clock)
+    reported = getattr(target, "refresh_hz", None)
+    if reported and abs(reported - cfg.display.refresh_hz) > 0.5:
+        logger.warning("monitor %s reports %.3f Hz but display.refresh_hz is %.3f Hz; the schedule "
+                       "uses the config value", getattr(target.monitor, "name", monitor), reported,
+                       cfg.display.refresh_hz)
+    return target
 
 
 def open_device(cfg: RigConfig):
@@ -170,17 +182,28 @@ def open_device(cfg: RigConfig):
 
 
 def apply_calibration(cfg: RigConfig, target) -> dict:
-    """Load the calibration for this display (if configured) into the target; metadata dict."""
+    """Load the calibration for this display (if configured) into the target.
+
+    Returns the JSON-ready calibration record for the session metadata (with
+    ``display_latency_ms``, the median photodiode-minus-present latency, when
+    the file has a latency section; the photodiode join then uses it unless
+    ``sync.display_latency_ms`` is set).
+    """
     cal = cfg.calibration
     if cal.file is None:
         return {}
     from calibration.calfile import load_for_display
-    c = load_for_display(cal.file, cfg.display.monitor, target.size_px, allow_mismatch=cal.allow_mismatch)
-    target.set_camera(np.asarray(c.view, np.float32), np.asarray(c.proj, np.float32))
-    if getattr(c, "gamma_lut", None) is not None:
-        target.set_gamma_lut(np.asarray(c.gamma_lut, np.float32))
-    return {"file": str(cal.file), "sha256": hashlib.sha256(Path(cal.file).read_bytes()).hexdigest(),
-            "latency": _plain(getattr(c, "latency", None))}
+    monitor = getattr(getattr(target, "monitor", None), "name", None) or cfg.display.monitor
+    c = load_for_display(cal.file, monitor, target.size_px, allow_mismatch=cal.allow_mismatch)
+    if c.view is not None and c.proj is not None:
+        target.set_camera(np.asarray(c.view, np.float32), np.asarray(c.proj, np.float32))
+    target.set_gamma_lut(np.asarray(c.gamma_lut, np.float32))
+    out = {"file": str(cal.file), "sha256": hashlib.sha256(Path(cal.file).read_bytes()).hexdigest(),
+           "matches_display": bool(c.matches_display), "record": _plain(c.record)}
+    present = getattr(c.latency, "edge_minus_present_us", None) if c.latency is not None else None
+    if present is not None and getattr(present, "median", None) is not None:
+        out["display_latency_ms"] = float(present.median) / 1000.0
+    return out
 
 
 def _plain(value):
