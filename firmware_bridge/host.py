@@ -103,8 +103,9 @@ class SyncClient:
         if wait and not self.link.up.wait(timeout_s):
             err = self.link.last_error
             self.close()
+            hint = None if err is None or isinstance(err, DisconnectedError) else getattr(err, "hint", None)
             raise DeviceError(f"sync device at {self.transport.url!r} did not connect within {timeout_s} s"
-                              + (f": {err}" if err else ""), hint=getattr(err, "hint", None))
+                              + (f": {err}" if err else ""), hint=hint)
         return self
 
     def __enter__(self) -> "SyncClient":
@@ -138,6 +139,26 @@ class SyncClient:
     def info(self) -> m.Info | None:
         """The device's INFO from the latest connect."""
         return self.link.info
+
+    def ping(self, count: int, interval_s: float = 0.01, timeout_s: float = 0.5) -> list:
+        """Do ``count`` PING/PONG round trips now; return their ``PingSample``s (lost ones are absent).
+
+        Not for the real-time path (it waits for each PONG); used by ``vpigeon device ping``.
+        """
+        out = []
+        for _ in range(count):
+            before = self.link.counters.pongs
+            try:
+                self.link.send_ping()
+            except DisconnectedError:
+                break
+            deadline = time.monotonic() + timeout_s
+            while self.link.counters.pongs == before and time.monotonic() < deadline:
+                time.sleep(0.0005)
+            if self.link.counters.pongs != before:
+                out.append(self.link.ping_samples[-1])
+            time.sleep(interval_s)
+        return out
 
     # --- the real-time path ----------------------------------------------
     def send_pulse(self, frame_id: int) -> None:

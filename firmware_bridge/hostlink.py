@@ -12,6 +12,7 @@ sender ``seq`` counter.
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import asdict, dataclass
 
 from firmware_bridge import messages as m
@@ -76,6 +77,8 @@ class LinkReader:
         self._ping_h0: dict[int, int] = {}
         self._pd_last_count = -1
         self._thread: threading.Thread | None = None
+        #: the latest PING/PONG exchanges (newest last)
+        self.ping_samples: deque[PingSample] = deque(maxlen=1000)
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="vpigeon-sync-reader", daemon=True)
@@ -254,7 +257,9 @@ class LinkReader:
             self.counters.unexpected_pongs += 1
             return
         self.counters.pongs += 1
-        self.client.clock_sync.add(PingSample(h0, t1, t2, rx_ns))
+        sample = PingSample(h0, t1, t2, rx_ns)
+        self.ping_samples.append(sample)
+        self.client.clock_sync.add(sample)
 
     def _on_photodiode(self, msg: m.Photodiode, rx_ns: int) -> None:
         c = self.counters
