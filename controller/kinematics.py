@@ -311,37 +311,42 @@ def representation_to_world(frames: np.ndarray, start: StartPose) -> tuple[np.nd
     return pos, rot
 
 
-def expmap_to_rotmat_into(x: float, y: float, z: float, out: np.ndarray) -> None:
-    """Write the rotation matrix of exp map (x, y, z) into ``out`` (3, 3).
+def expmap_to_rotmat_tuple(x: float, y: float, z: float) -> tuple:
+    """Rotation matrix of exp map (x, y, z), row-major, as a 9-tuple of floats.
 
-    Scalar twin of :func:`expmap_to_rotmat` for the per-frame path: it
-    allocates no arrays.
+    Scalar twin of :func:`expmap_to_rotmat` for the per-frame path (no
+    arrays), with the same small-angle series.
     """
     t2 = x * x + y * y + z * z
-    theta = math.sqrt(t2)
-    if theta < _SMALL_ANGLE_RAD:
+    if t2 < _SMALL_ANGLE_RAD * _SMALL_ANGLE_RAD:
         a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
         b = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
     else:
+        theta = math.sqrt(t2)
         a = math.sin(theta) / theta
         b = (1.0 - math.cos(theta)) / t2
-    out[0, 0] = 1.0 - b * (y * y + z * z)
-    out[0, 1] = b * x * y - a * z
-    out[0, 2] = b * x * z + a * y
-    out[1, 0] = b * x * y + a * z
-    out[1, 1] = 1.0 - b * (x * x + z * z)
-    out[1, 2] = b * y * z - a * x
-    out[2, 0] = b * x * z - a * y
-    out[2, 1] = b * y * z + a * x
-    out[2, 2] = 1.0 - b * (x * x + y * y)
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    return (1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y,
+            bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x,
+            bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y))
+
+
+def _matmul33(A: tuple, B: tuple) -> tuple:
+    """Product of two row-major 3x3 matrices given as 9-tuples."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = A
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = B
+    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
 
 
 class BodyIntegrator:
     """Turn representation frames into world poses one frame at a time.
 
     The rig loop's counterpart of :func:`representation_to_world`: the same
-    arithmetic, with every buffer allocated here, so :meth:`step` allocates
-    no arrays.
+    arithmetic on Python floats, written into buffers allocated here and
+    then copied into the caller's arrays, so :meth:`step` allocates no
+    arrays.
 
     Parameters
     ----------
@@ -350,11 +355,12 @@ class BodyIntegrator:
     """
 
     def __init__(self, start: StartPose):
-        self._frame = np.zeros(N_DOF)
-        self._rz = np.eye(3)
-        self._local = np.zeros((3, 3))
-        self._body_rot = np.eye(3)
-        self._rel_pos = [self._frame[6 * k:6 * k + 3] for k in range(N_SEGMENTS)]
+        self._pos_flat = np.zeros(N_SEGMENTS * 3)
+        self._rot_flat = np.zeros(N_SEGMENTS * 9)
+        self._pos_view = self._pos_flat.reshape(N_SEGMENTS, 3)
+        self._rot_view = self._rot_flat.reshape(N_SEGMENTS, 3, 3)
+        self._pos_list = [0.0] * (N_SEGMENTS * 3)
+        self._rot_list = [0.0] * (N_SEGMENTS * 9)
         self.reset(start)
 
     def reset(self, start: StartPose) -> None:
@@ -368,6 +374,17 @@ class BodyIntegrator:
         """Body heading after the last step (not wrapped), rad."""
         return self._heading_rad
 
+    def _advance_body(self, v: list) -> tuple:
+        """Integrate the body's ground-plane step; return its rotation (9-tuple)."""
+        c, s = math.cos(self._heading_rad), math.sin(self._heading_rad)
+        self._x_mm += c * v[0] - s * v[1]
+        self._y_mm += s * v[0] + c * v[1]
+        self._heading_rad += v[3]
+        c, s = math.cos(self._heading_rad), math.sin(self._heading_rad)
+        t0, t1, t2, t3, t4, t5, t6, t7, t8 = expmap_to_rotmat_tuple(v[4], v[5], 0.0)
+        return (c * t0 - s * t3, c * t1 - s * t4, c * t2 - s * t5,
+                s * t0 + c * t3, s * t1 + c * t4, s * t2 + c * t5, t6, t7, t8)
+
     def step(self, frame: np.ndarray, out_pos: np.ndarray, out_rot: np.ndarray) -> None:
         """Advance one frame and write the world poses.
 
@@ -380,23 +397,21 @@ class BodyIntegrator:
         out_rot : ndarray of shape (4, 3, 3)
             Receives world rotations.
         """
-        f = self._frame
-        np.copyto(f, frame)
-        c, s = math.cos(self._heading_rad), math.sin(self._heading_rad)
-        self._x_mm += c * f[0] - s * f[1]
-        self._y_mm += s * f[0] + c * f[1]
-        self._heading_rad += f[3]
-        c, s = math.cos(self._heading_rad), math.sin(self._heading_rad)
-        rz = self._rz
-        rz[0, 0], rz[0, 1], rz[1, 0], rz[1, 1] = c, -s, s, c
-        expmap_to_rotmat_into(f[4], f[5], 0.0, self._local)
-        np.matmul(rz, self._local, out=self._body_rot)
-        body_rot = self._body_rot
-        out_rot[0] = body_rot
-        out_pos[0, 0], out_pos[0, 1], out_pos[0, 2] = self._x_mm, self._y_mm, f[2]
+        v = frame.tolist()
+        body = self._advance_body(v)
+        pos, rot = self._pos_list, self._rot_list
+        x, y, z = self._x_mm, self._y_mm, v[2]
+        pos[0], pos[1], pos[2] = x, y, z
+        rot[0:9] = body
+        b0, b1, b2, b3, b4, b5, b6, b7, b8 = body
         for k in range(1, N_SEGMENTS):
             col = 6 * k
-            np.matmul(body_rot, self._rel_pos[k], out=out_pos[k])
-            out_pos[k] += out_pos[0]
-            expmap_to_rotmat_into(f[col + 3], f[col + 4], f[col + 5], self._local)
-            np.matmul(body_rot, self._local, out=out_rot[k])
+            px, py, pz = v[col], v[col + 1], v[col + 2]
+            pos[3 * k] = x + b0 * px + b1 * py + b2 * pz
+            pos[3 * k + 1] = y + b3 * px + b4 * py + b5 * pz
+            pos[3 * k + 2] = z + b6 * px + b7 * py + b8 * pz
+            rot[9 * k:9 * k + 9] = _matmul33(body, expmap_to_rotmat_tuple(v[col + 3], v[col + 4], v[col + 5]))
+        self._pos_flat[:] = pos
+        self._rot_flat[:] = rot
+        np.copyto(out_pos, self._pos_view, casting="same_kind")
+        np.copyto(out_rot, self._rot_view, casting="same_kind")

@@ -142,3 +142,10 @@ def test_bad_shapes_raise():
         K.world_to_representation(np.zeros((3, 4)), np.zeros((3, 4, 3, 3)))
     with pytest.raises(ValueError):
         K.representation_to_world(np.zeros((3, 23)), K.StartPose(np.zeros(2), 0.0))
+
+
+@given(r=st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0)),
+       scale=st.sampled_from([1.0, 1e-3, 1e-5, 1e-9, 0.0]))
+def test_scalar_expmap_matches_vectorised(r, scale):
+    v = np.array(r) * scale
+    np.testing.assert_allclose(np.array(K.expmap_to_rotmat_tuple(*v)).reshape(3, 3), K.expmap_to_rotmat(v), atol=1e-14)
