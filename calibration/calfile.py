@@ -82,7 +82,7 @@ def read_calibration(path: str | Path) -> dict:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise CalibrationError(f"calibration file {path} not found",
-                               hint="create it with `vpigeon calibrate display --out FILE`") from None
+                               hint="create it with `vpigeon calibrate display --cal FILE`") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CalibrationError(f"calibration file {path} is unreadable or not JSON ({exc})") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:

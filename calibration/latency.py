@@ -193,7 +193,10 @@ def analyse_recording(rec: LatencyRecording, refresh_hz: float, flash_every: int
             hint="check the sync device answers pulses (`vpigeon device info`) and retry")
     is_rising = rec.edges[:, 0] == 1
     rising, extra = _match_rising(anchors, rec.edges[is_rising, 1].astype(float))
-    limits = np.r_[anchors[1:], anchors[-1] + flash_every * 2 * half_frame_us]
+    # a flash's falling edge comes before the next flash's rising edge (or one flash period after its own)
+    period_us = flash_every * 2 * half_frame_us
+    limits = np.r_[rising[1:], np.nan]
+    limits = np.where(np.isnan(limits), rising + period_us, limits)
     falling = _first_falling(rising, rec.edges[~is_rising, 1].astype(float), limits)
     matched = int(np.sum(~np.isnan(rising)))
     if matched < 3:

@@ -1,0 +1,123 @@
+"""``vpigeon calibrate display|gamma|latency|clock|show``.
+
+Every step reads the rig config (``--config``; defaults otherwise) for the
+display's resolution and monitor, the sync URL and the calibration file
+(``[calibration] file``), writes its own section of the calibration file and
+leaves the others alone. Geometry inputs can live in ``[calibration]``
+(``screen_size_mm``, ``viewing_distance_mm``, ``eye_offset_mm``,
+``screen_center_mm``, ``screen_yaw_deg``, ``near_mm``, ``far_mm``); command-line
+options override them. See docs/calibration.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from calibration.cli_common import CalibrationContext, add_common_options, context_from_args
+from vpigeon.errors import CalibrationError
+
+DEFAULT_CAL_FILE = "calibration.json"
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vpigeon calibrate", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="step", required=True, metavar="STEP")
+    p = sub.add_parser("display", help="geometry: off-axis life-size camera + ruler test pattern PNG")
+    add_common_options(p)
+    p.add_argument("--screen-mm", nargs=2, type=float, metavar=("W", "H"), help="visible image size (mm)")
+    p.add_argument("--distance-mm", type=float, help="eye to screen plane, perpendicular (mm)")
+    p.add_argument("--eye-offset-mm", nargs=2, type=float, metavar=("RIGHT", "UP"),
+                   help="eye position from the screen centre, in the screen plane (mm)")
+    p.add_argument("--screen-center-mm", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="screen centre in world coordinates; Z = height above the floor (mm)")
+    p.add_argument("--screen-yaw-deg", type=float, help="screen rotation about world z (deg)")
+    p.add_argument("--png", type=Path, help="test pattern image (default: next to the calibration file)")
+    p.add_argument("--grid-mm", type=float, default=10.0, help="grid spacing of the test pattern (mm)")
+    p = sub.add_parser("gamma", help="fit photometer readings; store the shader's inverse LUT")
+    add_common_options(p)
+    p.add_argument("--measurements", type=Path, required=True, help="CSV: channel,level,luminance_cd_m2")
+    p.add_argument("--model", choices=("lut", "gamma"), default="lut",
+                   help="invert the monotone LUT fit (default) or the gamma model")
+    p.add_argument("--lut-size", type=int, default=1024, help="entries of the shader LUT")
+    p.add_argument("--verify-steps", type=int, default=11, help="luminance steps of the verification render")
+    p.add_argument("--png", type=Path, help="verification wedge image (default: next to the calibration file)")
+    p = sub.add_parser("latency", help="photodiode-measured display latency")
+    add_common_options(p, device=True)
+    p.add_argument("--frames", type=int, default=600, help="frames of flashing (flashes = frames / flash-every)")
+    p.add_argument("--flash-every", type=int, default=6, help="frames from one flash to the next")
+    p.add_argument("--refresh-hz", type=float, help="frame rate of a headless run (default display.refresh_hz)")
+    p = sub.add_parser("clock", help="host <-> device clock offset and drift report")
+    add_common_options(p, device=True)
+    p.add_argument("--seconds", type=float, default=5.0, help="how long to measure")
+    p = sub.add_parser("show", help="print what a calibration file holds")
+    add_common_options(p)
+    return parser
+
+
+def main(argv: list[str]) -> int:
+    """Entry point; ``argv[0]`` is the command name (``calibrate``)."""
+    args = _parser().parse_args(argv[1:])
+    ctx = context_from_args(args, DEFAULT_CAL_FILE)
+    handlers = {"display": _display, "gamma": _gamma, "show": _show}
+    if args.step in ("latency", "clock"):
+        from calibration import cli_device
+
+        handlers = {"latency": cli_device.run_latency, "clock": cli_device.run_clock}
+    return handlers[args.step](args, ctx)
+
+
+def _display(args, ctx: CalibrationContext) -> int:
+    from calibration.calfile import geometry_section, update_section
+    from calibration.display import measure_bar_px, render_test_pattern, write_png
+    from calibration.geometry import eye_position_mm, pixels_per_mm
+
+    geom = ctx.geometry(args)
+    update_section(ctx.cal_file, "geometry", geometry_section(geom), ctx.monitor, ctx.resolution_px,
+                   allow_mismatch=ctx.allow_mismatch)
+    image = render_test_pattern(geom, grid_mm=args.grid_mm)
+    png = write_png(args.png or ctx.cal_file.with_suffix(".pattern.png"), image)
+    horizontal, vertical = measure_bar_px(image, geom, args.grid_mm)
+    ppm = pixels_per_mm(geom)
+    print(f"wrote geometry for {ctx.monitor!r} {ctx.resolution_px[0]}x{ctx.resolution_px[1]} to {ctx.cal_file}")
+    print(f"pixel density {ppm[0]:.4f} x {ppm[1]:.4f} px/mm; eye at {eye_position_mm(geom).round(1).tolist()} mm (world)")
+    print(f"test pattern {png}: 100 mm bars are {horizontal} px wide (expect {100 * ppm[0]:.1f}) "
+          f"and {vertical} px tall (expect {100 * ppm[1]:.1f})")
+    print("show the PNG full screen and check both bars measure 100 mm and the grid 10 mm with a ruler")
+    return 0
+
+
+def _gamma(args, ctx: CalibrationContext) -> int:
+    from calibration.calfile import update_section
+    from calibration.display import write_png
+    from calibration.gamma_csv import fit_measurements, read_measurements
+    from calibration.gamma_verify import verify_luminance_steps
+
+    if args.verify_steps < 2:
+        raise CalibrationError(f"gamma: --verify-steps must be >= 2, got {args.verify_steps}")
+    gamma = fit_measurements(read_measurements(args.measurements), args.model, args.lut_size,
+                             source=str(args.measurements))
+    check = verify_luminance_steps(gamma, steps=args.verify_steps)
+    section = {**gamma.to_dict(), "verification": {
+        "requested_cd_m2": check.requested_cd_m2.tolist(), "drive_level": check.drive_level.tolist(),
+        "predicted_cd_m2": check.measured_cd_m2.tolist(), "max_relative_error": check.max_relative_error()}}
+    update_section(ctx.cal_file, "gamma", section, ctx.monitor, ctx.resolution_px, allow_mismatch=ctx.allow_mismatch)
+    png = write_png(args.png or ctx.cal_file.with_suffix(".gamma.png"), check.image)
+    for name, fit in gamma.channels.items():
+        print(f"{name:>4}: gamma {fit.gamma:.3f}, black {fit.lmin_cd_m2:.3f} cd/m2, white {fit.lmax_cd_m2:.2f} cd/m2,"
+              f" rms {fit.rms_gamma_cd_m2:.3f} (model) / {fit.rms_lut_cd_m2:.3f} (lut) cd/m2, {fit.levels.size} levels")
+    print(f"shader LUT: {gamma.shader_lut.size} entries ({args.model}) written to {ctx.cal_file}")
+    print(f"verification wedge {png} (requested -> predicted cd/m2):")
+    for req, got, level in zip(check.requested_cd_m2, check.measured_cd_m2, check.drive_level):
+        print(f"  {req:9.3f} -> {got:9.3f}  (drive {level:.4f})")
+    print(f"max error {100 * check.max_relative_error():.2f} % of the range; measure the wedge's patches with the"
+          f" photometer to confirm on the screen")
+    return 0
+
+
+def _show(args, ctx: CalibrationContext) -> int:
+    from calibration.calfile import read_calibration
+    from calibration.show import describe
+
+    print("\n".join(describe(read_calibration(ctx.cal_file), ctx.cal_file)))
+    return 0
