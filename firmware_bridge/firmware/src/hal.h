@@ -28,9 +28,12 @@ uint32_t hal_out_lead_us(void);
 uint8_t hal_out_free(void);
 
 /* Queue an edge: at t_us the sync output becomes active (1) or inactive (0).
- * t_us is >= hal_now_us() + hal_out_lead_us() and at least 10 us after the
- * previously pushed edge, if that one has not happened yet. */
-void hal_out_push(uint32_t t_us, uint8_t active);
+ * t_us should be >= hal_now_us() + hal_out_lead_us() and at least 10 us
+ * after the previously pushed edge, if that one has not happened yet. Returns
+ * the time the edge is scheduled at: t_us, or, if the output was idle and
+ * t_us was already too close to pass to the timer, the earliest time the
+ * board could still make (so ACK times always name real edges). */
+uint32_t hal_out_push(uint32_t t_us, uint8_t active);
 
 /* Edges produced since boot (wraps at 2^32). */
 uint32_t hal_out_done(void);

@@ -59,6 +59,11 @@ uint8_t fw_status(const fw_t *fw)
 
 static void fw_on_hello(fw_t *fw)
 {
+    /* A lone delimiter first (PROTOCOL.md section 3 allows it): a host that
+     * just opened the port, with its receiver not yet in sync, then gets this
+     * INFO instead of discarding it as a partial frame. */
+    static const uint8_t delimiter = 0;
+    hal_tx_write(&delimiter, 1);
     uint8_t *b = fw_body(fw);
     b[0] = PROTO_VERSION;
     b[1] = FW_VERSION_MAJOR;

@@ -4,12 +4,14 @@
 #include "barcode.h"
 #include "fw_internal.h"
 
-static void fw_out_push(fw_t *fw, uint32_t t_us, uint8_t active, uint8_t kind)
+/* Push one edge; returns the time the board scheduled it at. */
+static uint32_t fw_out_push(fw_t *fw, uint32_t t_us, uint8_t active, uint8_t kind)
 {
     fw->edge_kind[fw->out_pushed % HAL_OUT_DEPTH] = kind;
     fw->out_pushed++;
+    t_us = hal_out_push(t_us, active);
     fw->out_tail_us = t_us;
-    hal_out_push(t_us, active);
+    return t_us;
 }
 
 static void fw_out_count(fw_t *fw, uint32_t done)
@@ -61,8 +63,7 @@ uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, uint32_t *start_us)
     uint8_t outstanding = (uint8_t)(fw->frames_outstanding + fw->barcode_active);
     if (outstanding > FW_PULSE_QUEUE || hal_out_free() < 2)
         return ERR_BUSY;
-    uint32_t start = fw_out_earliest(fw);
-    fw_out_push(fw, start, 1, EDGE_FRAME_LEAD);
+    uint32_t start = fw_out_push(fw, fw_out_earliest(fw), 1, EDGE_FRAME_LEAD);
     fw_out_push(fw, start + width_us, 0, EDGE_FRAME_TRAIL);
     fw->frames_outstanding++;
     *start_us = start;
@@ -89,10 +90,11 @@ void fw_out_barcode_poll(fw_t *fw)
     uint8_t len[BARCODE_MAX_RUNS];
     uint8_t runs = barcode_runs(fw->n.pulses, start, len);
     uint32_t bit_us = (uint32_t)fw->cfg.barcode_bit_ms * 1000u;
-    uint32_t t0 = now + hal_out_lead_us();
+    uint32_t t0 = fw_out_push(fw, now + hal_out_lead_us(), 1, EDGE_BARCODE);
     for (uint8_t k = 0; k < runs; k++) {
         uint32_t lead = t0 + start[k] * bit_us;
-        fw_out_push(fw, lead, 1, EDGE_BARCODE);
+        if (k)
+            fw_out_push(fw, lead, 1, EDGE_BARCODE);
         fw_out_push(fw, lead + len[k] * bit_us, 0, EDGE_BARCODE);
     }
     /* End marker: an inactive-to-inactive edge just after the last bit time

@@ -227,14 +227,19 @@ uint8_t hal_out_free(void)
     return (uint8_t)(HAL_OUT_DEPTH - S.out_count);
 }
 
-void hal_out_push(uint32_t t_us, uint8_t active)
+uint32_t hal_out_push(uint32_t t_us, uint8_t active)
 {
+    sim_service();
     if (S.out_count >= HAL_OUT_DEPTH)
-        return;
+        return t_us;
+    uint32_t earliest = S.clock() + 1u;
+    if (!S.out_count && tdiff(t_us, earliest) < 0)
+        t_us = earliest; /* too late for this one: the next tick */
     uint8_t i = (uint8_t)((S.out_head + S.out_count) % HAL_OUT_DEPTH);
     S.out[i].t_us = t_us;
     S.out[i].active = active ? 1u : 0u;
     S.out_count++;
+    return t_us;
 }
 
 uint32_t hal_out_done(void)
