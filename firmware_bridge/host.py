@@ -24,7 +24,8 @@ from typing import NamedTuple
 from firmware_bridge import messages as m
 from firmware_bridge.clocksync import ClockSync
 from firmware_bridge.hostlink import LinkCounters, LinkReader
-from firmware_bridge.pulses import BUSY, DISCONNECTED, QUEUE_OVERFLOW, REJECTED, STALE, AckTracker, MissingPulse, PulseRing
+from firmware_bridge.pulses import (BUSY, DISCONNECTED, QUEUE_OVERFLOW, REJECTED, STALE, AckTracker, Doorbell,
+                                    MissingPulse, PulseRing)
 from firmware_bridge.transports import DisconnectedError, Transport, open_transport
 from vpigeon.errors import DeviceError
 
@@ -82,7 +83,7 @@ class SyncClient:
         self._ack_q: deque[tuple[int, int, int]] = deque(maxlen=100_000)
         self._pd_q: deque[tuple[int, int, int]] = deque(maxlen=100_000)
         self._events: deque[m.Message] = deque(maxlen=10_000)
-        self._wake = threading.Event()
+        self._wake = Doorbell()
         self._stop = threading.Event()
         self.link = LinkReader(self, connect_timeout_s)
         self.enqueued = 0
@@ -125,7 +126,7 @@ class SyncClient:
             except DisconnectedError:
                 pass
         self._stop.set()
-        self._wake.set()
+        self._wake.ring()
         self.link.join()
         if self._writer is not None:
             self._writer.join(2.0)
@@ -167,8 +168,7 @@ class SyncClient:
         self.enqueued += 1
         if dropped >= 0:
             self.acks.record_missing(dropped, QUEUE_OVERFLOW)
-        if not self._wake.is_set():
-            self._wake.set()
+        self._wake.ring()
 
     def on_present(self, patch_on: bool, host_ns: int) -> None:
         """Display seam: the frame just presented had the photodiode patch on/off.
@@ -194,7 +194,6 @@ class SyncClient:
             item = self._ring.pop()
             if item is None:
                 self._wake.wait(min(0.1, max(next_ping - now, 0) / 1e9))
-                self._wake.clear()
                 continue
             frame_id, t_enq = item
             if self._stale_ns and now - t_enq > self._stale_ns:

@@ -1,7 +1,7 @@
 """The pulse queue between the 120 Hz loop and the writer thread, and ACK gap tracking.
 
 :class:`PulseRing` is a fixed-size ring of ``(frame_id, enqueue_ns)`` in
-preallocated numpy arrays: ``push`` never allocates a container, never blocks
+preallocated lists: ``push`` never allocates a container, never blocks
 on I/O, and when the ring is full drops the *oldest* entry and returns its
 frame id so the caller can record the gap. :class:`AckTracker` remembers the
 pulses written to the device and decides, from the ACKs (which a device sends
@@ -14,8 +14,6 @@ from __future__ import annotations
 import threading
 from collections import deque
 from typing import NamedTuple
-
-import numpy as np
 
 #: reasons a frame got no (acknowledged) pulse
 QUEUE_OVERFLOW, STALE, DISCONNECTED, NO_ACK, BUSY, REJECTED = (
@@ -33,6 +31,9 @@ class MissingPulse(NamedTuple):
 class PulseRing:
     """Bounded FIFO of pulse requests; full -> the oldest is dropped.
 
+    Storage is two preallocated Python lists (cheaper per item than numpy
+    scalars on this path); ``push`` allocates no container.
+
     Parameters
     ----------
     capacity : int
@@ -41,8 +42,8 @@ class PulseRing:
 
     def __init__(self, capacity: int = 64):
         self.capacity = capacity
-        self._frame = np.zeros(capacity, dtype=np.int64)  # (capacity,) frame ids
-        self._t_ns = np.zeros(capacity, dtype=np.int64)  # (capacity,) host ns at enqueue
+        self._frame = [0] * capacity  # (capacity,) frame ids
+        self._t_ns = [0] * capacity  # (capacity,) host ns at enqueue
         self._head = 0  # index of the oldest entry
         self._count = 0
         self._lock = threading.Lock()
@@ -56,7 +57,7 @@ class PulseRing:
             dropped = -1
             cap = self.capacity
             if self._count == cap:
-                dropped = int(self._frame[self._head])
+                dropped = self._frame[self._head]
                 self._head = (self._head + 1) % cap
                 self._count -= 1
             i = (self._head + self._count) % cap
@@ -73,14 +74,14 @@ class PulseRing:
             i = self._head
             self._head = (i + 1) % self.capacity
             self._count -= 1
-            return int(self._frame[i]), int(self._t_ns[i])
+            return self._frame[i], self._t_ns[i]
 
     def drop_older_than(self, t_ns: int) -> list[int]:
         """Remove the entries enqueued before ``t_ns``; return their frame ids (oldest first)."""
         out = []
         with self._lock:
             while self._count and self._t_ns[self._head] < t_ns:
-                out.append(int(self._frame[self._head]))
+                out.append(self._frame[self._head])
                 self._head = (self._head + 1) % self.capacity
                 self._count -= 1
         return out
@@ -91,6 +92,29 @@ class PulseRing:
         while (item := self.pop()) is not None:
             out.append(item[0])
         return out
+
+
+class Doorbell:
+    """A cheap wake-up from the loop thread to the writer thread.
+
+    ``ring`` costs one lock release (no Condition, no allocation); ``wait``
+    blocks until the next ring or the timeout. Rings before a wait are merged.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._lock.acquire()
+
+    def ring(self) -> None:
+        if self._lock.locked():  # armed: wake the waiter (or the next wait returns at once)
+            try:
+                self._lock.release()
+            except RuntimeError:
+                pass  # another thread rang it in between
+
+    def wait(self, timeout_s: float) -> bool:
+        """True when rung (and re-armed), False on timeout."""
+        return self._lock.acquire(timeout=max(timeout_s, 0.0))
 
 
 class _Pending(NamedTuple):
