@@ -42,6 +42,7 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--json", help="write all results to this JSON file")
     p.add_argument("--model", help="model directory (vpigeon train --out); default: random paper-size "
                    "parameters (2 layers, 600/600 hidden, order 12; timing does not depend on the values)")
+    p.add_argument("--test-data", help="mocap container (.npz) for the fill-in accuracy check (optional)")
     p.add_argument("--reference-steps", type=int, default=None,
                    help="steps of the slow numpy/scipy references (default: --steps)")
     return p
@@ -251,6 +252,91 @@ def fillin_paths(model, rt, steps: int, ref_steps: int) -> dict:
     return {"fillin_runtime": percentiles_us(runtime), "fillin_scipy_cg": percentiles_us(ref)}
 
 
+_POSITION_COLS = np.array([0, 1, 2, 6, 7, 8, 12, 13, 14, 18, 19, 20])
+_ANGLE_COLS = np.setdiff1d(np.arange(24), _POSITION_COLS)
+
+
+def _error_summary(diffs: np.ndarray) -> dict:
+    """Max and median over steps of the per-step max |error|; (S, 24) un-normalised diffs."""
+    pos, ang = np.abs(diffs[:, _POSITION_COLS]).max(1), np.abs(diffs[:, _ANGLE_COLS]).max(1)
+    return {"max_mm": float(pos.max()), "median_mm": float(np.median(pos)),
+            "max_rad": float(ang.max()), "median_rad": float(np.median(ang))}
+
+
+def generation_accuracy(model, n_states: int = 200) -> dict:
+    """One-step error of each graph variant against the float64 numpy reference.
+
+    The reference chain runs ``n_states`` steps; at every state each variant
+    steps once from the same (float32-rounded) history with the same noise.
+    Errors are of the un-normalised frame: mm on position dims, rad on angles.
+    """
+    import onnxruntime as ort
+
+    from model_export.export import seed_arrays
+    from model_export.inference import generate_step_2layer
+    from model_export.onnx_graphs import build_generate_2layer
+
+    variants = {"float32": build_generate_2layer(model, 30, np.float32),
+                "float16_storage": build_generate_2layer(model, 30, np.float16),
+                "int8": build_generate_2layer(model, 30, np.float16, int8=True)}
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    sessions = {k: ort.InferenceSession(m.SerializeToString(), so, providers=["CPUExecutionProvider"])
+                for k, m in variants.items()}
+    seed = seed_arrays(model)
+    v_past, h1_past = seed["v_past"].astype(np.float64), seed["h1_past"].astype(np.float64)
+    rng = np.random.default_rng(5)
+    diffs = {k: np.zeros((n_states, 24)) for k in sessions}
+    for t in range(n_states):
+        u = rng.random((30, model.layer2.n_hidden), dtype=np.float32)
+        feed = {"v_past": v_past.astype(np.float32), "h1_past": h1_past.astype(np.float32), "u": u}
+        v, h1 = generate_step_2layer(model, feed["v_past"].astype(np.float64),
+                                     feed["h1_past"].astype(np.float64), u.astype(np.float64))
+        for k, sess in sessions.items():
+            diffs[k][t] = (sess.run(["v"], feed)[0] - v) * model.norm_std
+        v_past = np.vstack([v[None], v_past[:-1]])
+        h1_past = np.vstack([h1[None], h1_past[:-1]])
+    return {k: _error_summary(d) for k, d in diffs.items()}
+
+
+def fillin_accuracy(model, data_path: str, n_frames: int = 200, iters: int | None = None) -> dict:
+    """Fill-in graph (float16 storage) vs converged scipy CG on frames of a mocap container.
+
+    Masks: both feet, right foot, head missing. Reports the max |frame - CG|
+    (mm / rad) and the max free-energy excess F(graph) - F(CG).
+    """
+    import onnxruntime as ort
+
+    from model_export.container import load
+    from model_export.crbm import dynamic_biases, free_energy
+    from model_export.fillin import free_energy_fill
+    from model_export.onnx_graphs import DEFAULT_FILLIN_ITERS, build_fillin
+
+    data, l1 = load(data_path), model.layer1
+    frames = (data.frames - model.norm_mean) / model.norm_std
+    bounds = list(data.sequence_starts) + [len(frames)]
+    valid = np.concatenate([np.arange(a + l1.order, b) for a, b in zip(bounds[:-1], bounds[1:])])
+    chosen = np.random.default_rng(0).choice(valid, min(n_frames, valid.size), replace=False)
+    graph = build_fillin(model, iters or DEFAULT_FILLIN_ITERS, np.float16)
+    sess = ort.InferenceSession(graph.SerializeToString(), providers=["CPUExecutionProvider"])
+    masks = {"both_feet": np.arange(24) < 12, "right_foot": np.arange(24) < 18,
+             "head": (np.arange(24) < 6) | (np.arange(24) >= 12)}
+    out = {}
+    for name, known in masks.items():
+        diffs, excess = [], []
+        for t in chosen:
+            v_past = frames[t - l1.order:t][::-1]
+            bv, bh = dynamic_biases(l1, v_past.reshape(1, -1))
+            ref = free_energy_fill(l1, bv, bh, np.where(known, frames[t], v_past[0])[None], known, 1e-9)
+            partial = np.where(known, data.frames[t], np.nan).astype(np.float32)
+            v, _, frame = sess.run(None, {"v_past": v_past.astype(np.float32), "partial": partial,
+                                          "known": known.astype(np.float32)})
+            diffs.append(frame - (ref[0] * model.norm_std + model.norm_mean))
+            excess.append(free_energy(l1, v[None].astype(np.float64), bv, bh)[0] - free_energy(l1, ref, bv, bh)[0])
+        out[name] = {**_error_summary(np.array(diffs)), "max_free_energy_excess": float(max(excess))}
+    return out
+
+
 def run_benchmark(model, steps: int, ref_steps: int) -> dict:
     from controller.runtime_model import RuntimeModel
     from model_export.export import export_model
@@ -276,7 +362,8 @@ def run_benchmark(model, steps: int, ref_steps: int) -> dict:
         for leaf in (r.values() if "critical_path" in r else [r]):
             leaf["floor_us"] = path_floor
             leaf["median_over_floor"] = leaf["median_us"] / path_floor
-    return {"results": results, "floor": floor.as_dict(), "cost": cost}
+    return {"results": results, "floor": floor.as_dict(), "cost": cost,
+            "accuracy_vs_numpy_reference": generation_accuracy(model, min(200, ref_steps))}
 
 
 def machine() -> dict:
@@ -294,6 +381,9 @@ def format_table(report: dict) -> str:
     f = report["floor"]
     lines.append(f"floor: DRAM read {f['dram_read_GBps']:.1f} GB/s, float32 GEMM {f['sgemm_GFLOPs']:.1f} "
                  f"GFLOP/s, int8 GEMM {f['int8_GOPs']:.1f} GOP/s (1 thread)")
+    for k, a in report["accuracy_vs_numpy_reference"].items():
+        lines.append(f"one-step error vs numpy reference, {k:<16}: max {a['max_mm']:.2g} mm / "
+                     f"{a['max_rad']:.2g} rad, median {a['median_mm']:.2g} mm / {a['median_rad']:.2g} rad")
     ref, fast = report["results"]["numpy_reference"], report["results"]["runtime_int8"]
     lines.append(f"speed-up of runtime_int8 over numpy_reference (median): "
                  f"{ref['median_us'] / fast['median_us']:.1f}x")
@@ -310,6 +400,11 @@ def main(argv: list[str]) -> int:
     ref_steps = args.reference_steps or args.steps
     report = run_benchmark(model, args.steps, ref_steps)
     report.update(machine=machine(), model=source, steps=args.steps, reference_steps=ref_steps)
+    if args.test_data:
+        report["fillin_accuracy_vs_scipy_cg"] = fillin_accuracy(model, args.test_data)
+        for k, a in report["fillin_accuracy_vs_scipy_cg"].items():
+            print(f"fill-in vs scipy CG, {k:<10}: max {a['max_mm']:.2g} mm / {a['max_rad']:.2g} rad, "
+                  f"free-energy excess max {a['max_free_energy_excess']:.2g}")
     print(format_table(report))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2) + "\n")

@@ -212,7 +212,8 @@ def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32, int8: boo
         down = lambda x, kind: g.qlinear(x, W2T, bv2, kind)                       # noqa: E731
     else:
         bv2, bh2 = _dynamic_biases(g, l2, "h1_past", N2, "layer2")
-        W2, W2T = g.weight("layer2.W", l2.W), g.weight("layer2.WT", l2.W.T)
+        W2 = g.weight("layer2.W", l2.W)
+        W2T = g.op("Transpose", W2, stem="layer2.WT")      # folded to a constant by onnxruntime
         up = lambda x: g.linear(x, W2, bh2)                                       # noqa: E731
         down = lambda x, kind: g.linear(x if kind == "unit" else g.op("Cast", x, to=_F32), W2T, bv2)  # noqa: E731
     h1 = g.op("Slice", "h1_past", g.const("zero", np.array([0], np.int64)),
