@@ -37,7 +37,7 @@ from calibration.latency_result import LatencyCalibration
 from vpigeon.errors import CalibrationError
 
 __all__ = [
-    "FORMAT", "SECTIONS", "VERSION", "DisplayCalibration", "check_display", "load_for_display",
+    "FORMAT", "SECTIONS", "VERSION", "DisplayCalibration", "check_display", "display_identity", "load_for_display",
     "new_calibration", "read_calibration", "update_section", "utc_now", "write_calibration",
 ]
 
@@ -52,6 +52,22 @@ _MISMATCH_HINT = ("re-run `vpigeon calibrate` on this monitor, or pass --allow-c
 def utc_now() -> str:
     """The current UTC time, ISO 8601 with a Z, to the second."""
     return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def display_identity(target=None, configured: str = "") -> str:
+    """The monitor name a calibration is made for and checked against.
+
+    A configured name (``display.monitor``, not an index) wins; else the name
+    the window target reports (``target.monitor.name``); else ``"headless"``.
+    :func:`load_for_display` applies the same rule to the name it is given.
+    """
+    configured = str(configured or "").strip()
+    if configured and not configured.isdigit():
+        return configured
+    reported = getattr(getattr(target, "monitor", None), "name", "")
+    if reported:
+        return str(reported)
+    return configured if configured else "headless"
 
 
 def new_calibration(monitor_name: str, resolution_px, monitor_id: str = "") -> dict:
@@ -200,19 +216,23 @@ class DisplayCalibration:
 
 
 def load_for_display(path: str | Path, monitor_name: str, resolution_px, allow_mismatch: bool = False,
-                     require: tuple[str, ...] = ("geometry",)) -> DisplayCalibration:
+                     require: tuple[str, ...] = ("geometry",), target=None) -> DisplayCalibration:
     """Load a calibration for the display the rig is about to open.
 
     Parameters
     ----------
     path : calibration file.
-    monitor_name : the name the render target reports (or the configured one).
+    monitor_name : the configured monitor (``display.monitor``: a name, an
+        index or ""); resolved by :func:`display_identity`.
     resolution_px : (2,) the framebuffer size the rig uses.
     allow_mismatch : accept a file made for another monitor/resolution.
     require : sections that must be present (default geometry only).
+    target : the opened render target, optional; a window target's reported
+        monitor name is used when ``monitor_name`` is not a name.
     """
     doc = read_calibration(path)
-    matches = check_display(doc, monitor_name, resolution_px, allow_mismatch, where=str(path))
+    monitor = display_identity(target, monitor_name)
+    matches = check_display(doc, monitor, resolution_px, allow_mismatch, where=str(path))
     for section in require:
         if section not in doc:
             raise CalibrationError(f"{path}: has no {section!r} section",

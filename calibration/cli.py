@@ -36,7 +36,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--grid-mm", type=float, default=10.0, help="grid spacing of the test pattern (mm)")
     p = sub.add_parser("gamma", help="fit photometer readings; store the shader's inverse LUT")
     add_common_options(p)
-    p.add_argument("--measurements", type=Path, required=True, help="CSV: channel,level,luminance_cd_m2")
+    p.add_argument("--measurements", type=Path, help="CSV: channel,level,luminance_cd_m2")
+    p.add_argument("--write-patches", type=Path, metavar="DIR",
+                   help="instead of fitting: write full-screen level patches (PNG) and a CSV template to DIR")
     p.add_argument("--model", choices=("lut", "gamma"), default="lut",
                    help="invert the monotone LUT fit (default) or the gamma model")
     p.add_argument("--lut-size", type=int, default=1024, help="entries of the shader LUT")
@@ -88,6 +90,29 @@ def _display(args, ctx: CalibrationContext) -> int:
 
 
 def _gamma(args, ctx: CalibrationContext) -> int:
+    if args.write_patches is not None:
+        return _write_patches(args.write_patches, ctx)
+    if args.measurements is None:
+        raise CalibrationError("gamma: give --measurements FILE.csv (or --write-patches DIR to make the patches)",
+                               hint="see docs/calibration.md, step 4")
+    return _fit_gamma(args, ctx)
+
+
+def _write_patches(directory: Path, ctx: CalibrationContext) -> int:
+    from calibration.display import write_png
+    from calibration.gamma_patches import patch_images
+
+    rows = ["channel,level,luminance_cd_m2"]
+    for name, channel, level, image in patch_images(ctx.resolution_px):
+        write_png(directory / name, image)
+        rows.append(f"{channel},{level:.6f},")
+    (directory / "measurements.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+    print(f"wrote {len(rows) - 1} patches and {directory / 'measurements.csv'}: show each patch full screen "
+          "(no colour management), read the photometer, fill in luminance_cd_m2")
+    return 0
+
+
+def _fit_gamma(args, ctx: CalibrationContext) -> int:
     from calibration.calfile import update_section
     from calibration.display import write_png
     from calibration.gamma_csv import fit_measurements, read_measurements

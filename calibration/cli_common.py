@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from calibration.calfile import display_identity
 from calibration.geometry import DisplayGeometry
 from vpigeon.errors import CalibrationError, ConfigError
 
@@ -17,22 +18,6 @@ GEOMETRY_KEYS = {
     "screen_size_mm": 2, "viewing_distance_mm": 1, "eye_offset_mm": 2, "screen_center_mm": 3,
     "screen_yaw_deg": 1, "near_mm": 1, "far_mm": 1,
 }
-
-
-def display_identity(target=None, configured: str = "") -> str:
-    """The monitor name a calibration is made for and checked against.
-
-    A configured name (``display.monitor``, not an index) wins; else the name
-    the window target reports (``target.monitor.name``); else ``"headless"``.
-    The rig should pass the same value to ``load_for_display``.
-    """
-    configured = str(configured or "").strip()
-    if configured and not configured.isdigit():
-        return configured
-    reported = getattr(getattr(target, "monitor", None), "name", "")
-    if reported:
-        return str(reported)
-    return configured if configured else "headless"
 
 
 def add_common_options(parser: argparse.ArgumentParser, device: bool = False) -> None:
@@ -111,6 +96,10 @@ def context_from_args(args, default_cal_file: str) -> CalibrationContext:
     from controller import config as rig_config
 
     cfg = rig_config.load(args.config) if args.config else rig_config.RigConfig()
+    unknown = sorted(set(getattr(cfg.calibration, "extra", {}) or {}) - set(GEOMETRY_KEYS))
+    if unknown:
+        raise ConfigError(f"{cfg.source}: unknown key calibration.{unknown[0]} "
+                          f"(known: file, allow_mismatch, {', '.join(GEOMETRY_KEYS)})")
     cal_file = args.cal or cfg.calibration.file or Path(default_cal_file)
     resolution = (_parse_resolution(args.resolution) if args.resolution
                   else (cfg.display.width_px, cfg.display.height_px))

@@ -139,3 +139,22 @@ def test_calibration_never_imports_model_export():
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_monitor_identity_rule_matches_what_the_rig_passes(tmp_path):
+    """Configured name wins; else the window target's reported name; else 'headless' (the rig's default)."""
+    from types import SimpleNamespace
+
+    from calibration.calfile import display_identity
+
+    window = SimpleNamespace(monitor=SimpleNamespace(name="DELL P2419H"))
+    assert display_identity(window, "LAB-3") == "LAB-3"
+    assert display_identity(window, "") == display_identity(window, "1") == "DELL P2419H"
+    assert display_identity(None, "") == "headless" and display_identity(None, "2") == "2"
+    path = tmp_path / "c.json"
+    update_section(path, "geometry", geometry_section(GEOM), "headless", RES)
+    assert load_for_display(path, "", RES).matches_display  # rig default: headless, display.monitor = ""
+    update_section(path, "geometry", geometry_section(GEOM), "DELL P2419H", RES, allow_mismatch=True)
+    assert load_for_display(path, "", RES, target=window).matches_display
+    with pytest.raises(CalibrationError, match="not 'headless'"):
+        load_for_display(path, "", RES)  # a window rig that does not say which monitor it opened

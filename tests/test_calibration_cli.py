@@ -93,6 +93,9 @@ def test_missing_geometry_inputs_and_bad_config_values_name_the_key(tmp_path, ca
     bad.write_text('[calibration]\nscreen_size_mm = [1, "x"]\nviewing_distance_mm = 300\n')
     code, _, err = run(capsys, "display", "--config", bad, "--cal", tmp_path / "c.json")
     assert code == 2 and "calibration.screen_size_mm" in err
+    bad.write_text('[calibration]\nscreen_size_mm = [400, 300]\nviewing_distance = 300\n')
+    code, _, err = run(capsys, "display", "--config", bad, "--cal", tmp_path / "c.json")
+    assert code == 2 and "unknown key calibration.viewing_distance" in err
 
 
 def test_gamma_with_too_few_points_is_a_clear_error(tmp_path, capsys):
@@ -101,3 +104,28 @@ def test_gamma_with_too_few_points_is_a_clear_error(tmp_path, capsys):
     code, _, err = run(capsys, "gamma", "--measurements", csv, "--cal", tmp_path / "c.json", "--monitor", "m")
     assert code == 2 and "only 3 distinct drive level(s)" in err and "hint:" in err
     assert not (tmp_path / "c.json").exists()
+
+
+def test_patches_template_filled_by_a_simulated_photometer_fits_back(tmp_path, capsys):
+    """--write-patches -> 'measure' each PNG with a gamma-2.4 display -> --measurements recovers gamma 2.4."""
+    import numpy as np
+    from matplotlib import image as mpl_image
+
+    patches = tmp_path / "patches"
+    code, out, err = run(capsys, "gamma", "--write-patches", patches, "--resolution", "32x16", "--monitor", "m")
+    assert code == 0, err
+    rows = (patches / "measurements.csv").read_text().splitlines()
+    assert rows[0] == "channel,level,luminance_cd_m2" and len(rows) == 1 + 17 + 3 * 9
+    share = {"gray": 1.0, "r": 0.25, "g": 0.65, "b": 0.10}
+    filled = [rows[0]]
+    for row in rows[1:]:
+        channel, level, _ = row.split(",")
+        name = f"{channel}_{round(float(level) * 255):03d}.png"
+        drive = mpl_image.imread(patches / name)[8, 16, :3].max()  # what the screen is driven with
+        filled.append(f"{row}{0.2 * share[channel] + 150.0 * share[channel] * drive ** 2.4:.4f}")
+    (patches / "measurements.csv").write_text("\n".join(filled) + "\n")
+    code, out, err = run(capsys, "gamma", "--measurements", patches / "measurements.csv", "--model", "gamma",
+                         "--cal", tmp_path / "c.json", "--monitor", "m", "--resolution", "32x16")
+    assert code == 0, err
+    assert float(re.search(r"gray: gamma ([0-9.]+)", out).group(1)) == pytest.approx(2.4, abs=0.01)
+    assert np.isfinite(json.loads((tmp_path / "c.json").read_text())["gamma"]["channels"]["r"]["gamma"])
