@@ -3,6 +3,8 @@
 Targets (each skipped with a note when unavailable):
 
 - ``fw-host-pty``: the C firmware's host build (``vpigeon-fw-host``) behind a pty;
+- ``fw-simavr-pty``: the real AVR ELF in simavr (``vpigeon-simavr``, paced to
+  real time), its UART bridged to a pty; host wall-clock figures;
 - ``sim-pty``: the Python simulated device behind a pty (``PtyDeviceServer``);
 - ``sim``: the in-process ``sim://`` device (no link latency configured).
 
@@ -27,16 +29,12 @@ import json
 import statistics
 import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 
 from firmware_bridge.host import SyncClient
 from firmware_bridge.simserve import PtyDeviceServer
 from firmware_bridge.transports.sim import SimTransport
-
-FW_HOST = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware" / "build" / "vpigeon-fw-host"
-
 
 def _parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
@@ -91,12 +89,16 @@ def send_pulse_cpu_ns(calls: int, connected: bool) -> float:
         client.close()
 
 
-def _fw_host_target(pings: int, pulses: int) -> dict:
-    if not FW_HOST.exists():
-        build = subprocess.run(["make", "-C", str(FW_HOST.parents[1]), "host"], capture_output=True, text=True)
-        if build.returncode != 0:
-            return {"skipped": f"cannot build {FW_HOST}: {build.stderr.strip()[-300:]}"}
-    proc = subprocess.Popen([str(FW_HOST)], stdout=subprocess.PIPE, text=True)
+def _firmware_target(kind: str, pings: int, pulses: int) -> dict:
+    """Run the firmware engineer's ``host`` or ``simavr`` binary on a pty and measure over it."""
+    from firmware_bridge.cli_device import firmware_binary
+    from vpigeon.errors import DeviceError
+
+    try:
+        binary = firmware_binary(kind)
+    except DeviceError as exc:
+        return {"skipped": str(exc)}
+    proc = subprocess.Popen([str(binary)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         path = proc.stdout.readline().strip()
         return {"url": path, **measure_link(path, pings, pulses)}
@@ -107,7 +109,8 @@ def _fw_host_target(pings: int, pulses: int) -> dict:
 
 def run(pings: int, pulses: int, calls: int) -> dict:
     out: dict = {"targets": {}}
-    out["targets"]["fw-host-pty"] = _fw_host_target(pings, pulses)
+    out["targets"]["fw-host-pty"] = _firmware_target("host", pings, pulses)
+    out["targets"]["fw-simavr-pty"] = _firmware_target("simavr", pings, pulses)
     with PtyDeviceServer("sim://") as server:
         out["targets"]["sim-pty"] = {"url": server.path, **measure_link(server.path, pings, pulses)}
     out["targets"]["sim"] = {"url": "sim://", **measure_link("sim://", pings, pulses)}
@@ -117,14 +120,14 @@ def run(pings: int, pulses: int, calls: int) -> dict:
 
 
 def _print_table(res: dict) -> None:
-    print(f"{'target':12s} {'what':10s} {'n':>5s} {'p50 us':>9s} {'p99 us':>9s} {'max us':>9s}")
+    print(f"{'target':14s} {'what':10s} {'n':>5s} {'p50 us':>9s} {'p99 us':>9s} {'max us':>9s}")
     for name, t in res["targets"].items():
         if "skipped" in t:
-            print(f"{name:12s} skipped: {t['skipped']}")
+            print(f"{name:14s} skipped: {t['skipped']}")
             continue
         for what in ("ping_rtt_us", "pulse_ack_us"):
             s = t[what]
-            print(f"{name:12s} {what[:-3]:10s} {s['n']:5d} {s['p50']:9.1f} {s['p99']:9.1f} {s['max']:9.1f}")
+            print(f"{name:14s} {what[:-3]:10s} {s['n']:5d} {s['p50']:9.1f} {s['p99']:9.1f} {s['max']:9.1f}")
     c = res["send_pulse_cpu_ns"]
     print(f"send_pulse CPU per call (thread_time, {c['calls']} calls): connected {c['connected'] / 1e3:.2f} us, "
           f"no device (drop-oldest) {c['no_device_dropping'] / 1e3:.2f} us")

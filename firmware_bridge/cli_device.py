@@ -147,13 +147,19 @@ def _cmd_ping(args) -> int:
 
 # --- virtual ----------------------------------------------------------------
 def firmware_binary(kind: str) -> Path:
-    """Path of the host/simavr binary, built with make when missing; DeviceError if the toolchain is absent."""
+    """Path of the host/simavr binary, (re)built with make when the toolchain is present.
+
+    Raises
+    ------
+    DeviceError
+        When the binary is missing and the toolchain to build it is absent, or the build fails.
+    """
     name, target, tools = _BINARIES[kind]
     path = FIRMWARE_DIR / "build" / name
-    if path.exists():
-        return path
     missing = [t for t in tools if shutil.which(t) is None]
     if missing:
+        if path.exists():
+            return path  # prebuilt; cannot check it is up to date
         raise DeviceError(f"cannot build {path}: {', '.join(missing)} not found",
                           hint="apt-get install -y gcc make gcc-avr avr-libc simavr libsimavr-dev libelf-dev")
     build = subprocess.run(["make", "-C", str(FIRMWARE_DIR), target], capture_output=True, text=True)

@@ -6,8 +6,11 @@ import json
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+from conftest import require, require_program
 
 from firmware_bridge import cli_device
 from firmware_bridge.host import SyncClient
@@ -66,6 +69,13 @@ def test_virtual_sim_serves_on_a_pty_until_sigterm():
 
 def test_virtual_host_serves_the_firmware_host_build(fw_host_binary):
     _serve_and_ping(["device", "virtual", "--kind", "host"])
+
+
+def test_virtual_simavr_serves_the_avr_elf_in_simavr():
+    require_program("avr-gcc", "apt-get install -y gcc-avr avr-libc")
+    require("simavr headers", Path("/usr/include/simavr/sim_avr.h").exists(), "apt-get install -y libsimavr-dev libelf-dev")
+    cli_device.firmware_binary("simavr")
+    _serve_and_ping(["device", "virtual", "--kind", "simavr"])
 
 
 def test_virtual_without_toolchain_is_a_clear_error(monkeypatch, tmp_path):
