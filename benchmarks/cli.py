@@ -31,4 +31,4 @@ def main(argv: list[str]) -> int:
         print(f"error: unknown benchmark {args[0]!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     module = importlib.import_module(BENCHMARKS[args[0]][0])
-    return int(module.main([f"{argv[0]} {args[0]}", *args[1:]]) or 0)
+    return int(module.main([f"vpigeon {argv[0]} {args[0]}", *args[1:]]) or 0)

@@ -43,8 +43,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--model", help="model directory (vpigeon train --out); default: random paper-size "
                    "parameters (2 layers, 600/600 hidden, order 12; timing does not depend on the values)")
     p.add_argument("--test-data", help="mocap container (.npz) for the fill-in accuracy check (optional)")
-    p.add_argument("--reference-steps", type=int, default=None,
-                   help="steps of the slow numpy/scipy references (default: --steps)")
+    p.add_argument("--reference-steps", type=int, default=1000,
+                   help="steps of the slow scipy CG fill-in reference and of the accuracy checks (default 1000)")
     return p
 
 
@@ -247,7 +247,8 @@ def fillin_paths(model, rt, steps: int, ref_steps: int) -> dict:
     l1 = model.layer1
     past = np.asarray(model.seed_history[-12:][::-1], np.float64).reshape(1, -1)
     bv, bh = dynamic_biases(l1, past)
-    start = np.where(known, model.seed_history[-1], model.seed_history[-1])[None]
+    frame_norm = (partial - model.norm_mean) / model.norm_std
+    start = np.where(known, frame_norm, model.seed_history[-1])[None]   # missing dims from the previous frame
     ref = time_calls(lambda: free_energy_fill(l1, bv, bh, start, known), ref_steps, warmup=3)
     return {"fillin_runtime": percentiles_us(runtime), "fillin_scipy_cg": percentiles_us(ref)}
 
@@ -346,7 +347,7 @@ def run_benchmark(model, steps: int, ref_steps: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         bundle = Path(tmp) / "bundle"
         export_model(model, bundle, weights="float16", int8=True)
-        results["numpy_reference"] = percentiles_us(time_calls(numpy_reference_step(model), ref_steps, 3))
+        results["numpy_reference"] = percentiles_us(time_calls(numpy_reference_step(model), steps, 3))
         results["onnx_first_built"] = percentiles_us(time_calls(onnx_first_built_step(bundle), steps))
         rts = {p: RuntimeModel.load(bundle, precision=p) for p in ("float32", "int8")}
         for precision, rt in rts.items():
@@ -397,7 +398,7 @@ def main(argv: list[str]) -> int:
         model, source = load_model(args.model), args.model
     else:
         model, source = random_paper_model(), "random paper-size parameters"
-    ref_steps = args.reference_steps or args.steps
+    ref_steps = args.reference_steps
     report = run_benchmark(model, args.steps, ref_steps)
     report.update(machine=machine(), model=source, steps=args.steps, reference_steps=ref_steps)
     if args.test_data:

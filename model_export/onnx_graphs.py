@@ -191,8 +191,9 @@ def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32, int8: boo
         Storage of the float weights.
     int8 : bool
         Layer 2's matrices (``[A|B]``, ``W``, ``W^T``) in int8 with per-column
-        scales, its real-valued inputs in uint8 (scale 1/255): a faster,
-        approximate variant (docs/performance.md gives its accuracy).
+        scales, its real-valued inputs in uint8 (DynamicQuantizeLinear), and
+        samples drawn as ``logit(u) < a``: a faster, approximate variant
+        (docs/performance.md gives its accuracy).
 
     Returns
     -------
@@ -218,8 +219,15 @@ def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32, int8: boo
         down = lambda x, kind: g.linear(x if kind == "unit" else g.op("Cast", x, to=_F32), W2T, bv2)  # noqa: E731
     h1 = g.op("Slice", "h1_past", g.const("zero", np.array([0], np.int64)),
               g.const("one", np.array([1], np.int64)))                           # (1, H1)
-    for u_row in _uniform_rows(g, "u", gibbs):
-        h2 = g.op("Less", u_row, g.op("Sigmoid", up(h1)))                        # bool (1, H2)
+    if int8:   # u < sig(a)  <=>  logit(u) < a: one Log for all K rows instead of K Sigmoids
+        one = g.const("one_f", np.ones((1, 1), np.float32))
+        u = g.op("Log", g.op("Div", "u", g.op("Sub", one, "u")))
+        sample = lambda u_row, h1: g.op("Less", u_row, up(h1))                   # noqa: E731
+    else:
+        u = "u"
+        sample = lambda u_row, h1: g.op("Less", u_row, g.op("Sigmoid", up(h1)))  # noqa: E731
+    for u_row in _uniform_rows(g, u, gibbs):
+        h2 = sample(u_row, h1)                                                   # bool (1, H2)
         h1 = g.op("Sigmoid", down(h2, "bool"))
     h1 = g.op("Sigmoid", down(g.op("Sigmoid", up(h1)), "unit"))                  # final mean-field
     ab1 = g.weight("layer1.A", l1.A)
