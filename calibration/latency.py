@@ -102,7 +102,7 @@ def record_flashes(target, device, clock, plan: FlashPlan, refresh_hz: float, se
         ``drain_photodiode``); its optional ``on_present(patch_on, host_ns)``
         is called after each present (the simulated display).
     clock : Clock, paces frames at ``refresh_hz`` on absolute deadlines.
-    settle_s : float, time to keep collecting after the last frame.
+    settle_s : float, time to keep showing dark frames (and collecting) after the pattern.
     """
     if not refresh_hz > 0:
         raise CalibrationError(f"latency: refresh_hz must be > 0, got {refresh_hz}")
@@ -122,9 +122,10 @@ def record_flashes(target, device, clock, plan: FlashPlan, refresh_hz: float, se
         device.send_pulse(first_frame_id + i)
         acks += device.drain_acks()
         edges += device.drain_photodiode()
-    end_ns = t0 + (pattern.size + int(settle_s * 1e9 / period_ns)) * period_ns
-    while clock.now_ns() < end_ns:
-        clock.sleep_until_ns(min(end_ns, clock.now_ns() + period_ns))
+    for j in range(pattern.size, pattern.size + int(settle_s * refresh_hz)):  # dark frames, no pulses
+        clock.sleep_until_ns(t0 + j * period_ns)
+        target.draw_blank(False)
+        target.present()
         acks += device.drain_acks()
         edges += device.drain_photodiode()
     ack_map = {int(fid) - first_frame_id: int(t_us) for fid, t_us, *_ in acks}
