@@ -269,10 +269,11 @@ def load_bvh(path: str | Path, segment_map: dict[str, str], units: str = "m", up
     if unknown:
         raise DataFormatError(f"{path}: unknown joint(s) {', '.join(unknown)}; the file has {', '.join(names)}")
     values, frame_time = _parse_motion(lines, motion_at, sum(len(j.channels) for j in joints), path)
-    pos, rot = forward_kinematics(joints, values)
     idx = [names.index(segment_map[s]) for s in SEGMENTS]
-    seg_pos = np.einsum("ij,tkj->tki", axes, pos[:, idx]) * UNITS_TO_MM[units]
-    seg_rot = axes @ rot[:, idx] @ axes.T
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd values are reported by from_world_poses
+        pos, rot = forward_kinematics(joints, values)
+        seg_pos = np.einsum("ij,tkj->tki", axes, pos[:, idx]) * UNITS_TO_MM[units]
+        seg_rot = axes @ rot[:, idx] @ axes.T
     valid = np.ones((values.shape[0], N_SEGMENTS), bool)
     return from_world_poses(seg_pos, seg_rot, valid, _fps_from_frame_time(frame_time), np.zeros(1, np.int64), str(path))
 

@@ -22,8 +22,8 @@ Sequence boundaries travel in an optional parameter ``VPIGEON:SEQ_STARTS``
 
 from __future__ import annotations
 
-import struct
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import c3d
@@ -167,37 +167,63 @@ def _marker_groups(marker_map: dict[str, str], labels: list[str], path: Path) ->
     return groups
 
 
-def _read_points(path: Path) -> tuple[c3d.Reader, list[str], np.ndarray]:
-    """Read all point frames; (T, M, 5) float32 with residual < 0 for invalid."""
+@dataclass
+class _C3DContents:
+    """What the importer needs from a C3D file, read in one guarded pass."""
+
+    labels: list
+    points: np.ndarray  # (T, M, 5) float64; residual (col 3) < 0 where invalid
+    rate: float
+    unit: str
+    seq_starts: np.ndarray | None
+    promised_frames: int
+    hit_eof: bool
+
+
+def _read_contents(handle) -> _C3DContents:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        reader = c3d.Reader(handle)
+        labels = [str(s).strip() for s in reader.point_labels]
+        frames = [p for _, p, _ in reader.read_frames(copy=True, check_nan=False)]
+        points = np.array(frames, dtype=np.float64).reshape(len(frames), reader.point_used, 5)
+    unit = reader.get("POINT:UNITS")
+    starts = reader.get("VPIGEON:SEQ_STARTS")
+    return _C3DContents(
+        labels=labels, points=points,
+        rate=float(reader.point_rate), unit=unit.string_value.strip().lower() if unit is not None else "mm",
+        seq_starts=None if starts is None else np.atleast_1d(starts.float_array).astype(np.float64),
+        promised_frames=int(reader.frame_count), hit_eof=any("end of file" in str(w.message) for w in caught))
+
+
+def _read_c3d(path: Path) -> _C3DContents:
+    """Read a C3D file; any failure inside the ``c3d`` package becomes a DataFormatError."""
     try:
-        with open(path, "rb") as handle, warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            reader = c3d.Reader(handle)
-            labels = [str(s).strip() for s in reader.point_labels]
-            frames = [p for _, p, _ in reader.read_frames(copy=True, check_nan=False)]
-    except (ValueError, struct.error, EOFError, IndexError, KeyError, TypeError) as exc:
-        raise DataFormatError(f"{path}: not a readable C3D file ({exc})") from exc
-    if any("end of file" in str(w.message) for w in caught) or len(frames) < reader.frame_count:
-        raise DataFormatError(f"{path}: truncated: the header promises {reader.frame_count} frames, "
-                              f"the data stops at frame {len(frames)}")
-    if len(labels) < reader.point_used:
-        raise DataFormatError(f"{path}: POINT:LABELS has {len(labels)} names for {reader.point_used} points")
-    return reader, labels, np.array(frames, dtype=np.float64).reshape(len(frames), reader.point_used, 5)
+        with open(path, "rb") as handle:
+            contents = _read_contents(handle)
+    except FileNotFoundError as exc:
+        raise DataFormatError(f"{path}: no such file", hint="check the path") from exc
+    except Exception as exc:  # noqa: BLE001 - the c3d package raises many types on corrupt input
+        raise DataFormatError(f"{path}: not a readable C3D file ({type(exc).__name__}: {exc})") from exc
+    T, M = contents.points.shape[:2]
+    if contents.hit_eof or T < contents.promised_frames:
+        raise DataFormatError(f"{path}: truncated: the header promises {contents.promised_frames} frames, "
+                              f"the data stops at frame {T}")
+    if T == 0:
+        raise DataFormatError(f"{path}: no frames")
+    if len(contents.labels) < M:
+        raise DataFormatError(f"{path}: POINT:LABELS has {len(contents.labels)} names for {M} points")
+    if contents.unit not in _UNITS_TO_MM:
+        raise DataFormatError(f"{path}: POINT:UNITS is {contents.unit!r}; supported: {', '.join(_UNITS_TO_MM)}")
+    if not (np.isfinite(contents.rate) and contents.rate > 0):
+        raise DataFormatError(f"{path}: POINT:RATE {contents.rate!r} is not a positive frame rate")
+    return contents
 
 
-def _units_to_mm(reader: c3d.Reader, path: Path) -> float:
-    param = reader.get("POINT:UNITS")
-    unit = param.string_value.strip().lower() if param is not None else "mm"
-    if unit not in _UNITS_TO_MM:
-        raise DataFormatError(f"{path}: POINT:UNITS is {unit!r}; supported: {', '.join(_UNITS_TO_MM)}")
-    return _UNITS_TO_MM[unit]
-
-
-def _sequence_starts(reader: c3d.Reader, n_frames: int, path: Path) -> np.ndarray:
-    param = reader.get("VPIGEON:SEQ_STARTS")
-    if param is None:
+def _sequence_starts(raw: np.ndarray | None, n_frames: int, path: Path) -> np.ndarray:
+    if raw is None:
         return np.zeros(1, np.int64)
-    starts = np.rint(np.atleast_1d(param.float_array)).astype(np.int64)
+    starts = np.rint(np.nan_to_num(raw, nan=-1.0)).astype(np.int64)
     if starts.size == 0 or starts[0] != 0 or np.any(np.diff(starts) <= 0) or starts[-1] >= n_frames:
         raise DataFormatError(f"{path}: VPIGEON:SEQ_STARTS {starts[:8]} does not fit {n_frames} frames")
     return starts
@@ -217,19 +243,21 @@ def load_c3d(path: str | Path, marker_map: dict[str, str]) -> MocapData:
     MocapData
     """
     path = Path(path)
-    reader, labels, points = _read_points(path)
-    if points.shape[0] == 0:
-        raise DataFormatError(f"{path}: no frames")
+    contents = _read_c3d(path)
+    labels, points = contents.labels, contents.points
     groups = _marker_groups(marker_map, labels, path)
     valid = points[:, :, 3] >= 0
     bad = valid & ~np.isfinite(points[:, :, :3]).all(axis=2)
     if bad.any():
         t, m = np.argwhere(bad)[0]
         raise DataFormatError(f"{path}: frame {t}: marker {labels[m]!r} has NaN/inf coordinates but is marked valid")
-    markers = np.where(valid[:, :, None], points[:, :, :3], 0.0) * _units_to_mm(reader, path)
+    markers = np.where(valid[:, :, None], points[:, :, :3], 0.0) * _UNITS_TO_MM[contents.unit]
+    if np.abs(markers).max() > 1e9:
+        t, m = np.unravel_index(np.argmax(np.abs(markers).max(axis=2)), markers.shape[:2])
+        raise DataFormatError(f"{path}: frame {t}: marker {labels[m]!r} is more than 1000 km away (corrupt file?)")
     pos, rot, seg_valid = fit_segments(markers, valid, groups, str(path))
-    return from_world_poses(pos, rot, seg_valid, float(reader.point_rate),
-                            _sequence_starts(reader, points.shape[0], path), str(path))
+    return from_world_poses(pos, rot, seg_valid, contents.rate,
+                            _sequence_starts(contents.seq_starts, points.shape[0], path), str(path))
 
 
 def write_c3d(path: str | Path, markers_mm: np.ndarray, valid: np.ndarray, labels: list[str],

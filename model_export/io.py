@@ -81,6 +81,21 @@ def mask_from_valid(valid: np.ndarray, sequence_starts: np.ndarray) -> np.ndarra
     return mask
 
 
+#: observed positions farther than this from the origin are taken as corrupt (mm; 1000 km)
+MAX_DISTANCE_MM = 1e9
+
+
+def _check_poses(pos_mm: np.ndarray, rot: np.ndarray, valid: np.ndarray, source: str) -> None:
+    """Reject observed poses that are not finite or absurdly far away, naming the frame."""
+    finite = np.isfinite(pos_mm).all(axis=-1) & np.isfinite(rot).all(axis=(-2, -1))
+    sane = finite & (np.abs(np.where(finite[..., None], pos_mm, 0.0)).max(axis=-1) <= MAX_DISTANCE_MM)
+    bad = valid & ~sane
+    if bad.any():
+        t, k = np.argwhere(bad)[0]
+        raise DataFormatError(f"{source}: frame {t}: the {SEGMENTS[k]} pose is not finite or more than "
+                              f"1000 km from the origin", hint="check the file's units and values")
+
+
 def from_world_poses(pos_mm: np.ndarray, rot: np.ndarray, valid: np.ndarray, fps: float,
                      sequence_starts: np.ndarray, source: str, phase: np.ndarray | None = None) -> MocapData:
     """Build a container from world segment poses.
@@ -105,6 +120,7 @@ def from_world_poses(pos_mm: np.ndarray, rot: np.ndarray, valid: np.ndarray, fps
         Gaps filled by interpolation (see :func:`model_export.resample.fill_gaps`),
         world poses kept, mask from :func:`mask_from_valid`.
     """
+    _check_poses(pos_mm, rot, valid, source)
     starts = np.asarray(sequence_starts, dtype=np.int64)
     bounds = list(zip(starts, list(starts[1:]) + [pos_mm.shape[0]]))
     filled_pos, filled_rot = np.empty_like(pos_mm, dtype=float), np.empty_like(rot, dtype=float)

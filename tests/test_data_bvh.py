@@ -196,3 +196,25 @@ def test_binary_garbage_is_a_clear_error(tmp_path):
     path.write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(DataFormatError, match="g.bvh"):
         load_any(path, segments=MAP)
+
+
+def test_absurd_values_are_named_not_propagated(tmp_path):
+    path = _write(tmp_path, GOOD.replace("0 0.1 0.01 0 0 5 0", "0 1e300 0.01 0 0 5 0"))
+    with pytest.raises(DataFormatError, match="frame 1: the body pose is not finite or more than 1000 km"):
+        load_any(path, segments=MAP)
+
+
+def test_random_corruption_gives_only_clear_errors(tmp_path):
+    """Token-level mutations of a good file: it loads or raises DataFormatError, nothing else."""
+    rng = np.random.default_rng(0)
+    tokens = ["1e308", "nan", "{", "}", "JOINT", "End", "OFFSET", "CHANNELS", "3", "7", "MOTION", "\n", "x", "Xrotation"]
+    for _ in range(150):
+        parts = GOOD.split(" ")
+        for _ in range(int(rng.integers(1, 4))):
+            j = int(rng.integers(len(parts)))
+            parts[j] = tokens[int(rng.integers(len(tokens)))]
+        path = _write(tmp_path, " ".join(parts))
+        try:
+            load_any(path, segments=MAP)
+        except DataFormatError as exc:
+            assert "m.bvh" in str(exc)

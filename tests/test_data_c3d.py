@@ -140,3 +140,22 @@ def test_segment_never_seen(tmp_path):
     path, _ = _small_c3d(tmp_path, valid=valid)
     with pytest.raises(DataFormatError, match="'right_foot': its first three markers are never seen"):
         load_any(path, markers=MAP)
+
+
+def test_random_corruption_gives_only_clear_errors(tmp_path):
+    """Byte flips in the header/parameters: the file loads or raises DataFormatError, nothing else."""
+    path, _ = _small_c3d(tmp_path)
+    blob = path.read_bytes()
+    rng = np.random.default_rng(0)
+    errors = 0
+    for _ in range(30):
+        data = bytearray(blob)
+        for _ in range(5):
+            data[int(rng.integers(0, 3000))] = int(rng.integers(0, 256))
+        path.write_bytes(bytes(data))
+        try:
+            load_any(path, markers=MAP)
+        except DataFormatError as exc:
+            assert "m.c3d" in str(exc)
+            errors += 1
+    assert errors > 0
