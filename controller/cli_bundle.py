@@ -24,20 +24,28 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     return p
 
 
-def check_bundle(directory: str) -> str:
-    """Verify ``directory`` fully and return the summary; raises BundleError."""
-    from controller.runtime_model import RuntimeModel
-
-    model = RuntimeModel.load(directory)
+def _step_once(model) -> None:
     frame = np.zeros(model.bundle.n_visible, np.float32)
     model.step_generate(frame)
     known = np.ones(model.bundle.n_visible, bool)
-    known[12:] = False
+    known[12:] = False                                  # feet missing
     model.step_fillin(frame, known, frame)
     if not np.all(np.isfinite(frame)):
-        raise BundleError(f"{directory}: the graphs load but a test step gives non-finite frames",
-                          hint="re-train or re-export the model")
-    return model.bundle.summary() + "\n  runtime: loaded in onnxruntime, one generate and one fill-in step OK"
+        raise BundleError(f"{model.bundle.path}: the graphs load but a test step with precision "
+                          f"{model.precision} gives non-finite frames", hint="re-train or re-export the model")
+
+
+def check_bundle(directory: str) -> str:
+    """Verify ``directory`` fully (every graph loads and steps) and return the summary; raises BundleError."""
+    from controller.bundle import load_bundle
+    from controller.runtime_model import RuntimeModel
+
+    bundle = load_bundle(directory)
+    precisions = ["float32"] + (["int8"] if bundle.has_graph("generate_int8") else [])
+    for precision in precisions:
+        _step_once(RuntimeModel(bundle, precision=precision))
+    return (bundle.summary() + f"\n  runtime: loaded in onnxruntime; one generate ({', '.join(precisions)}) "
+            "and one fill-in step OK")
 
 
 def main(argv: list[str]) -> int:

@@ -88,8 +88,8 @@ class RuntimeModel:
     precision : {"float32", "int8", "auto"}
         Generation graph: ``generate.onnx`` (float32 arithmetic, matches the
         numpy reference to 1e-4) or ``generate_int8.onnx`` (layer 2 in int8,
-        about 2x faster, approximate; docs/performance.md). "auto" takes int8
-        when the bundle has it.
+        about 2x less CPU, approximate; docs/performance.md). "auto" (the
+        default) takes int8 when the bundle has it (the default bundle does).
 
     Attributes
     ----------
@@ -100,7 +100,7 @@ class RuntimeModel:
     """
 
     def __init__(self, bundle: Bundle, threads: int = 1, deterministic: bool = True,
-                 precision: str = "float32"):
+                 precision: str = "auto"):
         self.bundle, self.fps, self.order, self.layers = bundle, bundle.fps, bundle.order, bundle.layers
         V, H1, K = bundle.n_visible, bundle.hidden[0], bundle.gibbs
         options = session_options(threads, deterministic)
@@ -138,7 +138,7 @@ class RuntimeModel:
 
     @classmethod
     def load(cls, bundle_dir: str | Path, threads: int = 1, deterministic: bool = True,
-             precision: str = "float32") -> "RuntimeModel":
+             precision: str = "auto") -> "RuntimeModel":
         """Load and verify ``bundle_dir``; raises BundleError on any problem."""
         return cls(load_bundle(bundle_dir), threads=threads, deterministic=deterministic,
                    precision=precision)

@@ -109,7 +109,7 @@ def test_norm_with_zero_std_is_refused(bundle_copy):
 
 def test_cli_bundle_check_exit_codes(good_bundle, bundle_copy, capsys):
     assert cli.main(["bundle", "check", str(good_bundle)]) == 0
-    assert "one generate and one fill-in step OK" in capsys.readouterr().out
+    assert "and one fill-in step OK" in capsys.readouterr().out
     (bundle_copy / "generate.onnx").write_bytes(b"\0" * 10)
     assert cli.main(["bundle", "check", str(bundle_copy)]) == 2
     err = capsys.readouterr().err
