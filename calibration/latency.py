@@ -101,7 +101,9 @@ def record_flashes(target, device, clock, plan: FlashPlan, refresh_hz: float, se
     device : SyncDevice + SyncEventSource (``send_pulse``, ``drain_acks``,
         ``drain_photodiode``); its optional ``on_present(patch_on, host_ns)``
         is called after each present (the simulated display).
-    clock : Clock, paces frames at ``refresh_hz`` on absolute deadlines.
+    clock : Clock, paces frames at ``refresh_hz`` on absolute deadlines; after a
+        stall the schedule shifts (frames are never presented back to back, which
+        would make flashes closer than the unambiguous latency range).
     settle_s : float, time to keep showing dark frames (and collecting) after the pattern.
     """
     if not refresh_hz > 0:
@@ -114,6 +116,9 @@ def record_flashes(target, device, clock, plan: FlashPlan, refresh_hz: float, se
     period_ns = int(round(1e9 / refresh_hz))
     t0 = clock.now_ns() + period_ns
     for i, patch in enumerate(pattern):
+        earliest_ns = int(present_ns[i - 1]) + period_ns if i else t0
+        if t0 + i * period_ns < earliest_ns - period_ns // 2:  # fell behind: shift, do not bunch frames up
+            t0 = earliest_ns - i * period_ns
         clock.sleep_until_ns(t0 + i * period_ns)
         target.draw_blank(bool(patch))
         present_ns[i] = target.present()

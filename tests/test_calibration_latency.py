@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from calibration.latency import FlashPlan, LatencyRecording, analyse_recording, flash_pattern
+from calibration.latency import FlashPlan, LatencyRecording, analyse_recording, flash_pattern, record_flashes
 from calibration.latency_result import LatencyCalibration
 from calibration.robust import robust_stats
 from test_calibration_geometry import require_egl
@@ -159,3 +159,47 @@ def test_whole_path_recovers_the_simulated_display_latency(latency_us, jitter_us
     # the pulse stamps are the device's own pin edges: edge - pulse agrees with them exactly
     onsets = np.flatnonzero(rec.patch_on & ~np.r_[False, rec.patch_on[:-1]])
     assert all(rec.acks[int(i)] == pins[int(i)] for i in onsets)
+
+
+class _StallingTarget:
+    """A render target whose present() takes 35 ms once (a stall), on a FakeClock."""
+
+    size_px = (8, 8)
+
+    def __init__(self, clock, stall_frame):
+        self.clock, self.stall_frame, self.frames = clock, stall_frame, 0
+
+    def draw_blank(self, photodiode_on):
+        pass
+
+    def present(self):
+        self.frames += 1
+        if self.frames == self.stall_frame:
+            self.clock.advance(35_000_000)
+        return self.clock.now_ns()
+
+
+class _RecordingDevice:
+    def __init__(self):
+        self.sent = []
+
+    def send_pulse(self, frame_id):
+        self.sent.append(frame_id)
+
+    def drain_acks(self):
+        return []
+
+    def drain_photodiode(self):
+        return []
+
+
+def test_a_stall_shifts_the_schedule_instead_of_bunching_frames():
+    from controller.clock import FakeClock
+
+    clock = FakeClock()
+    plan = FlashPlan(flashes=5, flash_every=4, lead_in_frames=2)
+    device = _RecordingDevice()
+    rec = record_flashes(_StallingTarget(clock, stall_frame=7), device, clock, plan, 100.0, settle_s=0.05)
+    gaps = np.diff(rec.present_ns)
+    assert gaps.min() >= 10_000_000 * 0.5 and gaps.max() >= 35_000_000
+    assert device.sent == list(range(rec.patch_on.size))
