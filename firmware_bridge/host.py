@@ -24,7 +24,7 @@ from typing import NamedTuple
 from firmware_bridge import messages as m
 from firmware_bridge.clocksync import ClockSync
 from firmware_bridge.hostlink import LinkCounters, LinkReader
-from firmware_bridge.pulses import (BUSY, DISCONNECTED, QUEUE_OVERFLOW, REJECTED, STALE, AckTracker, Doorbell,
+from firmware_bridge.pulses import (BUSY, CLOSED, DISCONNECTED, QUEUE_OVERFLOW, REJECTED, STALE, AckTracker, Doorbell,
                                     MissingPulse, PulseRing)
 from firmware_bridge.transports import DisconnectedError, Transport, open_transport
 from vpigeon.errors import DeviceError
@@ -84,7 +84,8 @@ class SyncClient:
         self._pd_q: deque[tuple[int, int, int]] = deque(maxlen=100_000)
         self._events: deque[m.Message] = deque(maxlen=10_000)
         self._wake = Doorbell()
-        self._stop = threading.Event()
+        self._stop = threading.Event()  # all threads
+        self._writer_stop = threading.Event()  # the writer only (set first on close)
         self.link = LinkReader(self, connect_timeout_s)
         self.enqueued = 0
         self._writer: threading.Thread | None = None
@@ -116,9 +117,19 @@ class SyncClient:
         self.close()
 
     def close(self) -> None:
-        """Send STOP (outputs to their idle level), wait up to 0.5 s for STOPPED, stop the threads."""
+        """Stop sending pulses, send STOP (outputs to their idle level), wait up to 0.5 s for STOPPED.
+
+        Requests still queued are recorded as missing (``closed``). Idempotent, never raises on I/O;
+        a device that misses the STOP goes safe by itself after its ``host_timeout_ms``.
+        """
         if self._stop.is_set():
             return
+        self._writer_stop.set()
+        self._wake.ring()
+        if self._writer is not None:
+            self._writer.join(2.0)
+        for frame_id in self._ring.pop_all():
+            self.acks.record_missing(frame_id, CLOSED)
         if self.link.up.is_set():
             try:
                 self.link.send(m.Stop())
@@ -126,11 +137,9 @@ class SyncClient:
             except DisconnectedError:
                 pass
         self._stop.set()
-        self._wake.ring()
         self.link.join()
-        if self._writer is not None:
-            self._writer.join(2.0)
         self.transport.close()
+        self.acks.sweep(2**62)  # whatever is still unacknowledged now never will be
 
     @property
     def connected(self) -> bool:
@@ -183,7 +192,7 @@ class SyncClient:
     # --- writer thread ---------------------------------------------------
     def _run_writer(self) -> None:
         next_ping = 0
-        while not self._stop.is_set():
+        while not self._writer_stop.is_set():
             if not self.link.up.wait(0.05):
                 self._discard_stale()
                 continue

@@ -16,9 +16,9 @@ from collections import deque
 from typing import NamedTuple
 
 #: reasons a frame got no (acknowledged) pulse
-QUEUE_OVERFLOW, STALE, DISCONNECTED, NO_ACK, BUSY, REJECTED = (
-    "queue_overflow", "stale", "disconnected", "no_ack", "busy", "rejected")
-REASONS = (QUEUE_OVERFLOW, STALE, DISCONNECTED, NO_ACK, BUSY, REJECTED)
+QUEUE_OVERFLOW, STALE, DISCONNECTED, NO_ACK, BUSY, REJECTED, CLOSED = (
+    "queue_overflow", "stale", "disconnected", "no_ack", "busy", "rejected", "closed")
+REASONS = (QUEUE_OVERFLOW, STALE, DISCONNECTED, NO_ACK, BUSY, REJECTED, CLOSED)
 
 
 class MissingPulse(NamedTuple):

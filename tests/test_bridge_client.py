@@ -137,3 +137,14 @@ def test_barcode_encodes_the_pulse_count_on_the_pin():
     assert start.end_us - start.start_us == 4000  # start bit: 2 x bit time
     value = sum(1 << ((b.start_us - start.start_us - 6000) // 2000) for b in bits[1:])
     assert value == 5
+
+
+def test_close_stops_the_writer_before_stop_so_no_pulse_follows_it():
+    tr = SimTransport("sim://?slow_us=5000")
+    client = SyncClient(tr, stale_ms=0).open()
+    for i in range(40):  # far more than a 200 msg/s device takes: most are still queued at close
+        client.send_pulse(i)
+    client.close()
+    assert tr.device.stopped and client.link.stopped.is_set()
+    assert client.acks.counts["closed"] > 0
+    assert accounted(client) == 40
