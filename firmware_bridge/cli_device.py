@@ -4,6 +4,7 @@
 
     vpigeon device list [--json]
     vpigeon device ping --url URL [--count N] [--json]
+    vpigeon device info --url URL [--json]
     vpigeon device virtual [--kind sim|host|simavr] [--url sim://...] [-- ARGS for the binary]
 """
 
@@ -18,6 +19,7 @@ import statistics
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 from vpigeon.errors import DeviceError
@@ -36,6 +38,9 @@ def _parser() -> argparse.ArgumentParser:
     ping.add_argument("--url", required=True, help="transport URL, e.g. serial:///dev/ttyACM0 or sim://")
     ping.add_argument("--count", type=int, default=20)
     ping.add_argument("--json", action="store_true")
+    info = sub.add_parser("info", help="INFO, CONFIG_ACK, a HEARTBEAT and the link counters of one device")
+    info.add_argument("--url", required=True)
+    info.add_argument("--json", action="store_true")
     virt = sub.add_parser("virtual", help="serve a virtual device on a pty until stopped")
     virt.add_argument("--kind", choices=("sim", "host", "simavr"), default="sim",
                       help="sim: the Python device; host: the C firmware's host build; simavr: the AVR ELF in simavr")
@@ -50,6 +55,8 @@ def main(argv: list[str]) -> int:
         return _cmd_list(args)
     if args.action == "ping":
         return _cmd_ping(args)
+    if args.action == "info":
+        return _cmd_info(args)
     return _cmd_virtual(args)
 
 
@@ -143,6 +150,40 @@ def _cmd_ping(args) -> int:
               f"p99 {r['p99']:.1f} max {r['max']:.1f} us; clock offset {rep['offset_us_min_rtt']:.1f} us "
               f"± {rep['clock_uncertainty_us']:.1f} us")
     return 0 if rep["received"] else 1
+
+
+# --- info -------------------------------------------------------------------
+def info_report(url: str, wait_heartbeat_s: float = 1.5) -> dict:
+    """Connect to ``url`` and report what the device says about itself."""
+    from dataclasses import asdict
+
+    from firmware_bridge.host import SyncClient
+
+    with SyncClient(url) as client:
+        deadline = time.monotonic() + wait_heartbeat_s
+        while client.link.last_heartbeat is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        hb = client.link.last_heartbeat
+        return {"url": url, "info": asdict(client.info), "config_ack": asdict(client.link.config_ack),
+                "heartbeat": asdict(hb) if hb else None, "counters": client.counters(),
+                "clock": {"uncertainty_us": client.clock_sync.uncertainty_ns / 1e3,
+                          "min_rtt_us": client.clock_sync.min_rtt_ns / 1e3}}
+
+
+def _cmd_info(args) -> int:
+    rep = info_report(args.url)
+    if args.json:
+        print(json.dumps(rep, indent=2))
+        return 0
+    i = rep["info"]
+    print(f"{rep['url']}: device 0x{i['device_id']:08x}, firmware {i['fw_major']}.{i['fw_minor']}.{i['fw_patch']}, "
+          f"protocol {i['proto_version']}, cpu {i['cpu_hz']} Hz, timestamps {i['timestamp_hz']} Hz")
+    print("config: " + ", ".join(f"{k}={v}" for k, v in rep["config_ack"].items()))
+    if rep["heartbeat"]:
+        print("heartbeat: " + ", ".join(f"{k}={v}" for k, v in rep["heartbeat"].items()))
+    print("link: " + ", ".join(f"{k}={v}" for k, v in rep["counters"].items() if v))
+    print(f"clock: min rtt {rep['clock']['min_rtt_us']:.1f} us, uncertainty {rep['clock']['uncertainty_us']:.1f} us")
+    return 0
 
 
 # --- virtual ----------------------------------------------------------------

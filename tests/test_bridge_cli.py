@@ -87,3 +87,10 @@ def test_virtual_without_toolchain_is_a_clear_error(monkeypatch, tmp_path):
 
 
 from test_bridge_firmware_host import fw_host_binary  # noqa: E402,F401  (the module-scoped build fixture)
+
+
+def test_info_reports_device_config_heartbeat_and_counters(capsys):
+    assert cli.main(["device", "info", "--url", "sim://", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["info"]["proto_version"] == 1 and rep["config_ack"]["pulse_width_us"] == 1000
+    assert rep["heartbeat"]["status"] & 1 and rep["counters"]["connects"] == 1

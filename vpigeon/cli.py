@@ -27,7 +27,7 @@ _MODEL_COMMANDS = {
     "evaluate": ("model_export.cli_evaluate", "evaluate a model: head-bob, fill-in, N-step (report.json/md, PNGs)"),
 }
 _DEVICE_COMMANDS = {
-    "device": ("firmware_bridge.cli_device", "sync device: list, ping --url URL, virtual [--kind sim|host|simavr]"),
+    "device": ("firmware_bridge.cli_device", "sync device: list, ping/info --url URL, virtual [--kind sim|host|simavr]"),
 }
 _RIG_COMMANDS = {
     "run": ("controller.cli_run", "run the rig daemon (loop, control socket, session log)"),
