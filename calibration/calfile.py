@@ -117,7 +117,11 @@ def write_calibration(path: str | Path, doc: dict) -> Path:
     """Write ``doc`` atomically (temporary file + rename), so a crash never leaves half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(doc, indent=1, sort_keys=False)
+    try:
+        text = json.dumps(doc, indent=1, allow_nan=False)
+    except ValueError as exc:  # NaN or inf somewhere: refuse rather than write non-standard JSON
+        raise CalibrationError(f"calibration {path}: a value is not a finite number ({exc})",
+                               hint="re-run the calibration step; this is a bug if it persists") from None
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:

@@ -64,7 +64,9 @@ class ClockReport:
     drift_fitted: bool = True
 
     def to_dict(self) -> dict:
-        return {k: (v if isinstance(v, (bool, int, str)) else float(v)) for k, v in asdict(self).items()}
+        """JSON-ready; a non-finite figure (drift uncertainty when not fitted) becomes None."""
+        return {k: (v if isinstance(v, (bool, int, str)) else (float(v) if math.isfinite(v) else None))
+                for k, v in asdict(self).items()}
 
     def lines(self) -> list[str]:
         """Human-readable report."""

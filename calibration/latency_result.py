@@ -6,12 +6,18 @@ never imports the device side.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from calibration.robust import RobustStats
 from vpigeon.errors import CalibrationError
 
 __all__ = ["LatencyCalibration"]
+
+
+def _finite_or_none(value: float):
+    """JSON has no NaN/inf: store them as null."""
+    return float(value) if math.isfinite(value) else None
 
 
 @dataclass(frozen=True)
@@ -70,7 +76,7 @@ class LatencyCalibration:
             "flash_duration_us": opt(self.flash_duration_us),
             "flashes": int(self.flashes), "matched": int(self.matched), "extra_edges": int(self.extra_edges),
             "refresh_hz": float(self.refresh_hz), "flash_every": int(self.flash_every), "url": str(self.url),
-            "clock_uncertainty_us": float(self.clock_uncertainty_us),
+            "clock_uncertainty_us": _finite_or_none(self.clock_uncertainty_us),
             "display_latency_ms": self.display_latency_ms(),
         }
 
@@ -86,7 +92,9 @@ class LatencyCalibration:
                 edge_minus_present_us=opt("edge_minus_present_us"), flash_duration_us=opt("flash_duration_us"),
                 flashes=int(data["flashes"]), matched=int(data["matched"]), extra_edges=int(data["extra_edges"]),
                 refresh_hz=float(data["refresh_hz"]), flash_every=int(data["flash_every"]),
-                url=str(data.get("url", "")), clock_uncertainty_us=float(data.get("clock_uncertainty_us", "nan")),
+                url=str(data.get("url", "")),
+                clock_uncertainty_us=float("nan" if data.get("clock_uncertainty_us") is None
+                                           else data["clock_uncertainty_us"]),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{where}: missing or bad key ({exc!r})") from None

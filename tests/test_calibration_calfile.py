@@ -158,3 +158,16 @@ def test_monitor_identity_rule_matches_what_the_rig_passes(tmp_path):
     assert load_for_display(path, "", RES, target=window).matches_display
     with pytest.raises(CalibrationError, match="not 'headless'"):
         load_for_display(path, "", RES)  # a window rig that does not say which monitor it opened
+
+
+def test_non_finite_values_are_stored_as_null_never_as_nan(tmp_path):
+    rng = np.random.default_rng(2)
+    stats = robust_stats(8000.0 + rng.normal(0, 100, 20))
+    no_clock = LatencyCalibration(stats, None, None, 20, 20, 0, 120.0, 6, "serial:///dev/x")  # uncertainty NaN
+    path = tmp_path / "c.json"
+    update_section(path, "latency", no_clock.to_dict(), MONITOR, RES)
+    text = path.read_text()
+    assert "NaN" not in text and json.loads(text)["latency"]["clock_uncertainty_us"] is None
+    assert np.isnan(LatencyCalibration.from_dict(json.loads(text)["latency"]).clock_uncertainty_us)
+    with pytest.raises(CalibrationError, match="not a finite number"):
+        write_calibration(path, {**read_calibration(path), "clock": {"offset_us": float("inf")}})

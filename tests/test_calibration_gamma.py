@@ -79,6 +79,7 @@ def test_inverse_lut_of_a_gamma_2_display_is_the_square_root():
     ([0.0, 0.5, 0.5, 0.5, 1.0], [0.1, 20, 21, 22, 100.0], "only 3 distinct"),
     ([0.3, 0.4, 0.6, 0.8, 1.0], [1, 5, 20, 50, 100.0], "near 0 and near 1"),
     ([0.0, 0.25, 0.5, 0.75, 1.0], [3.0] * 5, "does not change"),
+    ([0.0, 0.25, 0.5, 0.75, 1.0], [100.0, 95.0, 78.0, 45.0, 0.5], "did not fit"),  # inverted ramp
 ])
 def test_unusable_measurements_raise_calibration_error(x, y, match):
     with pytest.raises(CalibrationError, match=match) as err:
