@@ -163,3 +163,21 @@ def test_draw_is_allocation_free_in_steady_state(target):
 def test_invalid_size_is_refused():
     with pytest.raises(RenderError, match="not positive"):
         HeadlessTarget((0, 10))
+
+
+def test_per_channel_and_long_luts(target):
+    ramp = np.linspace(0.0, 1.0, 4096, dtype=np.float32)
+    table = np.column_stack([np.zeros_like(ramp), ramp, np.ones_like(ramp)])   # (4096, 3) > capacity
+    try:
+        target.set_gamma_lut(table)
+        target.draw(*standing_pose(), False)
+        bird = target.read_pixels().astype(int)
+        target.draw_blank(False)
+        img = target.read_pixels().astype(int)
+    finally:
+        target.set_gamma_lut(np.linspace(0.0, 1.0, 256, dtype=np.float32))
+    green = round(target.scene.background_rgb[1] * 255)
+    assert np.all(img[16:, :, 0] == 0) and np.all(img[16:, :, 2] == 255)
+    assert np.all(np.abs(img[16:, :, 1] - green) <= 1)
+    assert np.all(bird[16:, :, 0] == 0) and np.all(bird[16:, :, 2] == 255)   # shader too
+    assert np.abs(bird[16:, :, 1] - green).max() > 30                         # the bird is there

@@ -61,6 +61,20 @@ def solid(rgb: Sequence[float]) -> ColourFn:
     return lambda p, n: np.broadcast_to(colour, p.shape).copy()
 
 
+def orient_outwards(mesh: Mesh) -> Mesh:
+    """Reorder triangle vertices so each winds counter-clockwise seen from outside.
+
+    "Outside" is where the vertex normals point; consistent winding lets the
+    renderer cull back faces (half the fragments of a closed surface).
+    """
+    p, t = mesh.positions_mm, mesh.triangles
+    face = np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
+    inward = np.einsum("ij,ij->i", face, mesh.normals[t].sum(axis=1)) < 0
+    fixed = t.copy()
+    fixed[inward] = t[inward][:, [0, 2, 1]]
+    return Mesh(mesh.positions_mm, mesh.normals, mesh.colours, mesh.material, mesh.bone, fixed)
+
+
 def merge(meshes: Sequence[Mesh]) -> Mesh:
     """Concatenate meshes into one (triangle indices are offset)."""
     offsets = np.cumsum([0] + [len(m.positions_mm) for m in meshes[:-1]])

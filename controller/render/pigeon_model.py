@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.render.mesh import (
-    GLOSSY, IRIDESCENT, MATTE, SKIN, Mesh, ellipsoid, merge, ring_chain, rot_x, rot_y,
+    GLOSSY, IRIDESCENT, MATTE, SKIN, Mesh, ellipsoid, merge, orient_outwards, ring_chain, rot_x, rot_y,
     rot_z, solid, tube,
 )
 
@@ -184,4 +184,4 @@ def build_pigeon_mesh(dims: PigeonDimensions | None = None,
     neck.material[(ring <= 0) | (ring >= NECK_RINGS - 2)] = MATTE  # only the patch shimmers
     parts.append(neck)
     parts += _leg(d, c, LEG_FIRST_BONE) + _leg(d, c, LEG_FIRST_BONE + 3)
-    return merge(parts)
+    return orient_outwards(merge(parts))

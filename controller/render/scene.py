@@ -24,7 +24,7 @@ from controller.render.camera import camera_position_mm, default_camera
 from controller.render.pigeon_model import (
     PigeonColours, PigeonDimensions, build_pigeon_mesh,
 )
-from controller.render.shaders import FRAGMENT_SHADER, VERTEX_SHADER
+from controller.render.shaders import FRAGMENT_SHADER, LUT_CAPACITY, VERTEX_SHADER
 from controller.render.skeleton import PigeonSkeleton
 from vpigeon.errors import RenderError
 
@@ -138,7 +138,9 @@ class PigeonScene:
         self.program["u_light_dir"].value = tuple(light / np.linalg.norm(light))
         self.program["u_iridescent"].value = tuple(self.settings.colours.neck_sheen)
         self._lut_table = identity_lut()
-        self._lut_texture = None
+        self._lut_block = np.zeros((LUT_CAPACITY, 4), np.float32)
+        self._lut_ubo = ctx.buffer(reserve=self._lut_block.nbytes)
+        self.program["Lut"].binding = 1
         self.set_gamma_lut(self._lut_table)
         self.set_camera(*default_camera(self.size_px))
 
@@ -170,15 +172,23 @@ class PigeonScene:
         self.program["u_cam_pos"].value = tuple(float(v) for v in camera_position_mm(view))
 
     def set_gamma_lut(self, lut: np.ndarray) -> None:
-        """Upload ``lut`` (L,) (or (L, 3) per channel) float32 in [0, 1]."""
+        """Upload ``lut`` (L,) (or (L, 3) per channel) float32 in [0, 1].
+
+        LUTs longer than ``LUT_CAPACITY`` are resampled to it (linear).
+        """
         table = lut_as_rgb(lut)
-        if self._lut_texture is not None:
-            self._lut_texture.release()
-        self._lut_texture = self.ctx.texture((len(table), 1), 3, table.tobytes(), dtype="f4")
-        self._lut_texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        if len(table) > LUT_CAPACITY:
+            grid = np.linspace(0.0, 1.0, LUT_CAPACITY)
+            source = np.linspace(0.0, 1.0, len(table))
+            table = np.column_stack([np.interp(grid, source, table[:, k]) for k in range(3)])
+            table = table.astype(np.float32)
+        self._lut_block[:] = 0.0
+        self._lut_block[:len(table), :3] = table
+        self._lut_ubo.write(self._lut_block)
         self._lut_table = table
-        self.program["u_lut"].value = 0
+        identity = np.allclose(table, np.linspace(0.0, 1.0, len(table))[:, None], atol=1e-7)
         self.program["u_lut_size"].value = len(table)
+        self.program["u_lut_identity"].value = bool(identity)
         self.set_background(self.settings.background_rgb)
 
     def set_background(self, rgb) -> None:
@@ -197,9 +207,9 @@ class PigeonScene:
         fbo.use()
         r, g, b = self._clear_rgb
         fbo.clear(r, g, b, 1.0, depth=1.0)
-        self.ctx.enable_only(moderngl.DEPTH_TEST)
+        self.ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)   # CCW = front (mesh.py)
         self._ubo.bind_to_uniform_block(0)
-        self._lut_texture.use(0)
+        self._lut_ubo.bind_to_uniform_block(1)
         self.vao.render(moderngl.TRIANGLES)
         self._draw_patch(fbo, photodiode_on)
 
@@ -218,5 +228,5 @@ class PigeonScene:
 
     def release(self) -> None:
         """Free the GL objects (the context stays)."""
-        for obj in (self.vao, self._vbo, self._ibo, self._ubo, self._lut_texture, self.program):
+        for obj in (self.vao, self._vbo, self._ibo, self._ubo, self._lut_ubo, self.program):
             obj.release()

@@ -11,9 +11,12 @@ Fragment stage, in order:
 2. iridescence (material 1): the neck patch (purple low, green high) shifts
    towards ``u_iridescent`` at grazing viewing angles;
 3. the **gamma LUT**: each channel of the clamped colour is mapped through
-   the 1-D LUT texture (``u_lut``, L texels × RGB, float32) by linear
-   interpolation between texels, exactly ``numpy.interp(c, linspace(0, 1, L),
-   lut)``. Identity by default.
+   the 1-D LUT (uniform block ``Lut``: L ≤ ``LUT_CAPACITY`` entries × RGB,
+   float32) by linear interpolation between entries, exactly
+   ``numpy.interp(c, linspace(0, 1, L), lut)``. Identity by default (then
+   skipped: ``u_lut_identity``). A uniform block, not a texture: on llvmpipe
+   the six texel fetches per pixel cost ~40 % of the frame, the block reads
+   about half that.
 
 The background is LUT-mapped on the CPU with the same interpolation; the
 photodiode patch is cleared to full white/black and bypasses the LUT.
@@ -22,6 +25,9 @@ photodiode patch is cleared to full white/black and bypasses the LUT.
 from __future__ import annotations
 
 from controller.render.pigeon_model import BONE_COUNT
+
+#: most LUT entries the shader holds (a 16 KiB std140 uniform block, the GL minimum)
+LUT_CAPACITY = 1024
 
 VERTEX_SHADER = f"""
 #version 330
@@ -50,6 +56,7 @@ void main() {{
 
 FRAGMENT_SHADER = """
 #version 330
+#define LUT_CAPACITY """ + str(LUT_CAPACITY) + """
 in vec3 v_world;
 in vec3 v_normal;
 in vec3 v_color;
@@ -57,19 +64,21 @@ in float v_material;
 uniform vec3 u_cam_pos;
 uniform vec3 u_light_dir;
 uniform vec3 u_iridescent;
-uniform sampler2D u_lut;
+layout(std140) uniform Lut { vec4 lut[LUT_CAPACITY]; };   // rgb = per-channel LUT entry
 uniform int u_lut_size;
+uniform bool u_lut_identity;
 out vec4 f_color;
 
 float lut_channel(float c, int k) {
     float x = clamp(c, 0.0, 1.0) * float(u_lut_size - 1);
     int i = min(int(floor(x)), u_lut_size - 2);
-    float lo = texelFetch(u_lut, ivec2(i, 0), 0)[k];
-    float hi = texelFetch(u_lut, ivec2(i + 1, 0), 0)[k];
+    float lo = lut[i][k];
+    float hi = lut[i + 1][k];
     return mix(lo, hi, x - float(i));
 }
 
 vec3 apply_lut(vec3 c) {
+    if (u_lut_identity) return clamp(c, 0.0, 1.0);
     return vec3(lut_channel(c.r, 0), lut_channel(c.g, 1), lut_channel(c.b, 2));
 }
 
