@@ -1,0 +1,100 @@
+"""systemd/: unit file, udev rules and the install script (issue 8)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from conftest import require_program
+
+REPO = Path(__file__).resolve().parents[1]
+INSTALL = REPO / "systemd" / "install.sh"
+MAX_EXPOSURE = 3.0
+
+
+def _install(prefix: Path, *extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", str(INSTALL), "--prefix", str(prefix), "--venv", str(REPO / ".venv"), *extra],
+        capture_output=True, text=True, check=False,
+    )
+
+
+@pytest.fixture
+def staged(tmp_path: Path) -> Path:
+    result = _install(tmp_path, "--vid", "2341", "--pid", "0043", "--serial", "VP0001")
+    assert result.returncode == 0, result.stderr
+    return tmp_path
+
+
+def _unit(prefix: Path) -> Path:
+    return prefix / "etc/systemd/system/vpigeon.service"
+
+
+def test_install_fills_every_placeholder(staged):
+    for path in (_unit(staged), staged / "etc/udev/rules.d/99-vpigeon.rules"):
+        text = path.read_text()
+        assert not re.search(r"@[A-Z_]+@", text), f"unfilled placeholder in {path}"
+    unit = _unit(staged).read_text()
+    assert f"ExecStart={REPO / '.venv'}/bin/vpigeon run --config /etc/vpigeon/rig.toml" in unit
+    assert (staged / "etc/vpigeon/rig.toml").is_file()
+
+
+def test_install_is_idempotent_and_keeps_config(staged):
+    before = {p: p.read_bytes() for p in staged.rglob("*") if p.is_file()}
+    config = staged / "etc/vpigeon/rig.toml"
+    config.write_text(config.read_text() + "\n# edited by the lab\n")
+    before[config] = config.read_bytes()
+    assert _install(staged, "--vid", "2341", "--pid", "0043", "--serial", "VP0001").returncode == 0
+    after = {p: p.read_bytes() for p in staged.rglob("*") if p.is_file()}
+    assert after == before
+
+
+def test_uninstall_removes_unit_and_rules(staged):
+    result = subprocess.run(["bash", str(INSTALL), "--uninstall", "--prefix", str(staged)],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert not _unit(staged).exists()
+    assert not (staged / "etc/udev/rules.d/99-vpigeon.rules").exists()
+    assert (staged / "etc/vpigeon/rig.toml").exists(), "uninstall without --purge keeps the config"
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--vid", "xyz"], "--vid must be 4 hex digits"),
+    (["--serial", "a b"], "--serial may hold"),
+    (["--bogus"], "unknown option"),
+])
+def test_install_rejects_bad_arguments(tmp_path, args, needle):
+    result = _install(tmp_path, *args)
+    assert result.returncode == 2
+    assert needle in result.stderr
+
+
+def test_udev_rules_are_well_formed(staged):
+    rules = (staged / "etc/udev/rules.d/99-vpigeon.rules").read_text()
+    token = re.compile(r'^\s*[A-Z_]+(\{[^}]+\})?\s*(==|!=|\+=|=|:=)\s*"[^"]*"\s*$')
+    lines = [ln for ln in rules.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    assert lines
+    for line in lines:
+        for part in line.split(","):
+            assert token.match(part), f"malformed udev token {part!r} in {line!r}"
+    assert 'SYMLINK+="vpigeon-sync"' in rules
+    assert 'ATTRS{serial}=="VP0001"' in rules
+    assert 'ATTR{latency_timer}="1"' in rules
+
+
+def test_systemd_analyze_verify(staged):
+    analyze = require_program("systemd-analyze", "apt-get install systemd")
+    result = subprocess.run([analyze, "verify", str(_unit(staged))], capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_security_exposure_within_target(staged):
+    analyze = require_program("systemd-analyze", "apt-get install systemd")
+    result = subprocess.run([analyze, "security", "--offline=yes", str(_unit(staged))],
+                            capture_output=True, text=True)
+    match = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", result.stdout + result.stderr)
+    assert match, result.stdout + result.stderr
+    assert float(match.group(1)) <= MAX_EXPOSURE
