@@ -98,3 +98,13 @@ def test_security_exposure_within_target(staged):
     match = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", result.stdout + result.stderr)
     assert match, result.stdout + result.stderr
     assert float(match.group(1)) <= MAX_EXPOSURE
+
+
+def test_cli_front_end_runs_the_install_script(tmp_path):
+    from vpigeon import cli
+
+    code = cli.main(["install-systemd", "--prefix", str(tmp_path), "--venv", str(REPO / ".venv")])
+    assert code == 0
+    assert _unit(tmp_path).is_file()
+    assert cli.main(["install-systemd", "--uninstall", "--prefix", str(tmp_path)]) == 0
+    assert not _unit(tmp_path).exists()

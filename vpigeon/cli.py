@@ -40,6 +40,7 @@ _CALIBRATION_COMMANDS = {
     "calibrate": ("calibration.cli", "calibrate the display: geometry, gamma, photodiode latency, clock, show"),
 }
 _DEPLOY_COMMANDS = {
+    "install-systemd": ("vpigeon.deploy", "install/uninstall the rig daemon as a systemd service (systemd/install.sh)"),
 }
 _BENCH_COMMANDS = {
     "bench": ("benchmarks.cli", "benchmarks: `vpigeon bench model|train ...` (see `vpigeon bench --help`)"),
