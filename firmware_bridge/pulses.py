@@ -138,7 +138,8 @@ class AckTracker:
         self.ack_timeout_ns = ack_timeout_ns
         self.max_pending = max_pending
         self._pending: deque[_Pending] = deque()
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # guards _pending
+        self._count_lock = threading.Lock()  # guards missing + counts (loop and reader threads)
         self.missing: deque[MissingPulse] = deque(maxlen=100_000)
         self.counts = dict.fromkeys(REASONS, 0)
         self.acked = 0
@@ -148,8 +149,10 @@ class AckTracker:
         return len(self._pending)
 
     def record_missing(self, frame_id: int, reason: str) -> None:
-        self.missing.append(MissingPulse(frame_id, reason))
-        self.counts[reason] += 1
+        """Record that ``frame_id`` got no pulse (any thread; also called with ``_lock`` held)."""
+        with self._count_lock:
+            self.missing.append(MissingPulse(frame_id, reason))
+            self.counts[reason] += 1
 
     def sent(self, seq: int, frame_id: int, sent_ns: int) -> None:
         with self._lock:

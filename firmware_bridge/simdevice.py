@@ -23,6 +23,7 @@ from firmware_bridge import messages as m
 from firmware_bridge.codec import FrameDecoder
 
 U32 = 0xFFFFFFFF
+ERR_BAD_CRC, ERR_BAD_LENGTH, ERR_UNKNOWN_TYPE, ERR_OVERRUN = 1, 2, 3, 6
 PULSE_QUEUE_DEPTH = 4
 PULSE_GAP_US = 10
 PULSE_MIN_US, PULSE_MAX_US = 10, 60000
@@ -137,14 +138,17 @@ class SimDevice:
 
     def receive(self, data: bytes, host_ns: int) -> None:
         """Bytes arrive on the UART at ``host_ns``; complete frames join the backlog."""
-        before = self._decoder.counters.discarded
+        c = self._decoder.counters
+        before = (c.crc_errors, c.cobs_errors + c.short_frames, c.overruns)
         for payload in self._decoder.feed(data):
             if len(self._backlog) >= self.params.rx_queue_frames:
                 self._overrun = True  # the frame is lost on the floor (status bit 5)
                 continue
             self._backlog.append((host_ns, payload))
-        if self._decoder.counters.discarded > before:
-            self._queue_error(1, 0, 0, host_ns)
+        after = (c.crc_errors, c.cobs_errors + c.short_frames, c.overruns)
+        for code, was, now in zip((ERR_BAD_CRC, ERR_BAD_LENGTH, ERR_OVERRUN), before, after):
+            if now > was:
+                self._queue_error(code, 0, 0, host_ns)
 
     @property
     def rx_errors(self) -> int:
@@ -212,12 +216,12 @@ class SimDevice:
             seq, msg = m.decode_payload(payload)
         except m.MessageError as exc:
             self.rx_msg_errors += 1
-            code = 3 if exc.reason == "unknown_type" else 2
+            code = ERR_UNKNOWN_TYPE if exc.reason == "unknown_type" else ERR_BAD_LENGTH
             self._queue_error(code, payload[0], payload[1], now_ns)
             return
         if not m.is_host_to_device(msg.TYPE):
             self.rx_msg_errors += 1
-            self._queue_error(3, msg.TYPE, seq, now_ns)
+            self._queue_error(ERR_UNKNOWN_TYPE, msg.TYPE, seq, now_ns)
             return
         self.rx_frames += 1
         self._last_rx_ns = now_ns
