@@ -21,7 +21,9 @@ DEFAULT_CAL_FILE = "calibration.json"
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="vpigeon calibrate", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="vpigeon calibrate",
+        description="Calibrate this rig's display: geometry, gamma, photodiode latency, sync clock (docs/calibration.md).")
     sub = parser.add_subparsers(dest="step", required=True, metavar="STEP")
     p = sub.add_parser("display", help="geometry: off-axis life-size camera + ruler test pattern PNG")
     add_common_options(p)
