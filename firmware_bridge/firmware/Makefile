@@ -20,7 +20,7 @@ VECTORS ?= ../vectors/vectors.txt
 AVR_CC   := avr-gcc
 AVR_MCU  := atmega328p
 AVR_FCPU := 16000000UL
-AVR_CFLAGS := -mmcu=$(AVR_MCU) -DF_CPU=$(AVR_FCPU) -Os -std=c99 -Wall -Wextra -Werror \
+AVR_CFLAGS := -mmcu=$(AVR_MCU) -DF_CPU=$(AVR_FCPU) -O2 -std=c99 -Wall -Wextra -Werror \
               -ffunction-sections -fdata-sections -Wl,--gc-sections
 AVR_SRC  := $(CORE) src/avr/hal_avr.c src/avr/main.c
 AVR_ELF  := $(BUILD)/avr/vpigeon-fw.elf
@@ -47,11 +47,11 @@ test: $(BUILD)/test_core
 	./$(BUILD)/test_core $(VECTORS)
 
 avr: $(AVR_ELF)
+	avr-size --format=avr --mcu=$(AVR_MCU) $(AVR_ELF)
 $(AVR_ELF): $(AVR_SRC) $(HEADERS)
 	@mkdir -p $(BUILD)/avr
 	$(AVR_CC) $(AVR_CFLAGS) -o $@ $(AVR_SRC)
 	avr-objcopy -O ihex -R .eeprom -R .mmcu $@ $(BUILD)/avr/vpigeon-fw.hex
-	avr-size --format=avr --mcu=$(AVR_MCU) $@ 2>/dev/null || avr-size $@
 
 simavr: $(BUILD)/vpigeon-simavr $(AVR_ELF)
 $(BUILD)/vpigeon-simavr: src/simavr/vpigeon_simavr.c

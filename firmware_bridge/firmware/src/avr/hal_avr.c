@@ -40,12 +40,15 @@
 #define PD_RING 8u
 /* An edge pushed to an idle output needs this many ticks (8 us) to reach the timer. */
 #define MIN_LEAD_TICKS 16u
+/* Edges this close (8 ms) to the previous one are checked for a missed match. */
+#define NEAR_TICKS 0x4000u
 
 typedef struct avr_edge {
     uint16_t ocr;  /* OCR1A value: low 16 bits of the edge tick */
     uint8_t skip;  /* matches to wait through before this one */
     uint8_t com;   /* TCCR1A for the edge itself */
     uint8_t level; /* physical pin level after the edge */
+    uint8_t near;  /* due within NEAR_TICKS of the previous edge: may be missed if the ISR is late */
 } avr_edge_t;
 
 typedef struct avr_pd {
@@ -61,6 +64,7 @@ static avr_edge_t g_fifo[HAL_OUT_DEPTH];
 static volatile uint8_t g_fifo_head, g_fifo_tail;
 static volatile uint8_t g_armed, g_skip, g_cur_com, g_cur_level;
 static volatile uint32_t g_done;
+static volatile uint16_t g_late_edges; /* edges made in software after a missed match */
 static uint32_t g_last_tick;  /* tick of the last pushed edge */
 static uint8_t g_last_level;  /* physical level after the last pushed edge */
 static uint8_t g_active_low;
@@ -78,7 +82,7 @@ static volatile uint8_t g_pd_head, g_pd_tail;
 static volatile uint32_t g_pd_count;
 
 /* Ticks (mod 2^32) and microseconds (mod 2^32) now; interrupts disabled. */
-static inline uint32_t ovf_at(uint16_t tcnt)
+static inline __attribute__((always_inline)) uint32_t ovf_at(uint16_t tcnt)
 {
     uint32_t o = g_ovf;
     if ((TIFR1 & _BV(TOV1)) && tcnt < 0x8000u)
@@ -86,12 +90,12 @@ static inline uint32_t ovf_at(uint16_t tcnt)
     return o;
 }
 
-static inline uint32_t us_of(uint32_t ovf, uint16_t tcnt)
+static inline __attribute__((always_inline)) uint32_t us_of(uint32_t ovf, uint16_t tcnt)
 {
     return (ovf << 15) | (tcnt >> 1);
 }
 
-static inline uint32_t ticks_now_locked(void)
+static inline __attribute__((always_inline)) uint32_t ticks_now_locked(void)
 {
     uint16_t t = TCNT1;
     return (ovf_at(t) << 16) | t;
@@ -103,7 +107,7 @@ ISR(TIMER1_OVF_vect)
     g_wake = 1;
 }
 
-static inline void edge_load(const avr_edge_t *e)
+static inline __attribute__((always_inline)) void edge_load(const avr_edge_t *e)
 {
     TCCR1A = 0; /* disconnected while OCR1A changes: PORTB1 holds the level */
     OCR1A = e->ocr;
@@ -113,12 +117,19 @@ static inline void edge_load(const avr_edge_t *e)
     TCCR1A = e->skip ? 0u : e->com;
 }
 
-static inline void pin_mirror(uint8_t level)
+static inline __attribute__((always_inline)) void pin_mirror(uint8_t level)
 {
     if (level)
         PORTB |= _BV(PB1);
     else
         PORTB &= (uint8_t)~_BV(PB1);
+}
+
+/* 1 if the compare value in OCR1A is already behind TCNT1 (the match was missed). */
+static inline __attribute__((always_inline)) uint8_t edge_missed(void)
+{
+    uint16_t behind = (uint16_t)(TCNT1 - OCR1A);
+    return (uint16_t)(behind - 1u) < 0x7FFFu;
 }
 
 ISR(TIMER1_COMPA_vect)
@@ -130,18 +141,29 @@ ISR(TIMER1_COMPA_vect)
             TCCR1A = g_cur_com;
         return;
     }
-    /* the edge has just been made by the timer */
-    pin_mirror(g_cur_level);
-    uint8_t tail = g_fifo_tail;
-    if (tail != g_fifo_head) {
-        edge_load(&g_fifo[tail]);
+    uint8_t level = g_cur_level; /* the timer has just made this edge */
+    for (;;) {
+        pin_mirror(level);
+        g_done++;
+        uint8_t tail = g_fifo_tail;
+        if (tail == g_fifo_head) {
+            TCCR1A = 0;
+            TIMSK1 &= (uint8_t)~_BV(OCIE1A);
+            g_armed = 0;
+            break;
+        }
+        const avr_edge_t *e = &g_fifo[tail];
         g_fifo_tail = (uint8_t)((tail + 1u) & (HAL_OUT_DEPTH - 1u));
-    } else {
+        edge_load(e);
+        if (!e->near || !edge_missed())
+            break;
+        /* Too late for the timer (this ISR ran after the next edge's time):
+         * make the edge now, in software, and go on with the one after. */
+        TCCR1C = _BV(FOC1A); /* OC1A register = level, for the next connection */
         TCCR1A = 0;
-        TIMSK1 &= (uint8_t)~_BV(OCIE1A);
-        g_armed = 0;
+        level = e->level;
+        g_late_edges++;
     }
-    g_done++;
     g_wake = 1;
 }
 
@@ -254,7 +276,10 @@ uint32_t hal_now_us(void)
 
 uint32_t hal_out_lead_us(void)
 {
-    return 40u; /* the core's path from PULSE to hal_out_push takes ~20 us at 16 MHz */
+    /* Pushing the leading and then the trailing edge of a pulse takes ~40 us
+     * at 16 MHz; the trailing edge must be queued before the leading one is
+     * made, so the first edge is scheduled this far ahead. */
+    return 100u;
 }
 
 uint8_t hal_out_free(void)
@@ -273,25 +298,30 @@ uint32_t hal_out_push(uint32_t t_us, uint8_t active)
     avr_edge_t e;
     e.com = level ? COM_SET : COM_CLEAR;
     e.level = level;
+    e.ocr = (uint16_t)target;
+    e.skip = (uint8_t)((target - g_last_tick - 1u) >> 16); /* if the output is busy */
+    e.near = (target - g_last_tick) < NEAR_TICKS;
     uint8_t s = SREG;
     cli();
-    uint32_t from = g_armed ? g_last_tick : ticks_now_locked();
-    if (!g_armed && (int32_t)(target - from) < (int32_t)MIN_LEAD_TICKS) {
-        uint32_t later = (from + MIN_LEAD_TICKS + 1u) & ~1UL; /* even: whole microseconds */
-        t_us += (later - target) >> 1;
-        target = later;
-    }
-    e.ocr = (uint16_t)target;
-    e.skip = (uint8_t)((target - from - 1u) >> 16);
-    if (!g_armed) {
+    if (g_armed) {
+        /* the COMPA interrupt loads it after the previous edge */
+        uint8_t head = g_fifo_head;
+        g_fifo[head] = e;
+        g_fifo_head = (uint8_t)((head + 1u) & (HAL_OUT_DEPTH - 1u));
+    } else {
+        uint32_t now = ticks_now_locked();
+        if ((int32_t)(target - now) < (int32_t)MIN_LEAD_TICKS) {
+            uint32_t later = (now + MIN_LEAD_TICKS + 1u) & ~1UL; /* even: whole microseconds */
+            t_us += (later - target) >> 1;
+            target = later;
+            e.ocr = (uint16_t)target;
+        }
+        e.skip = (uint8_t)((target - now - 1u) >> 16);
+        e.near = 0;
         edge_load(&e);
         TIFR1 = _BV(OCF1A);
         TIMSK1 |= _BV(OCIE1A);
         g_armed = 1;
-    } else {
-        uint8_t head = g_fifo_head;
-        g_fifo[head] = e;
-        g_fifo_head = (uint8_t)((head + 1u) & (HAL_OUT_DEPTH - 1u));
     }
     g_last_tick = target;
     g_last_level = level;
@@ -384,19 +414,17 @@ uint8_t hal_rx_overrun(void)
 
 uint8_t hal_tx_write(const uint8_t *bytes, uint8_t n)
 {
-    uint8_t s = SREG;
-    cli();
-    uint8_t used = (uint8_t)(g_tx_head - g_tx_tail);
-    uint8_t ok = (uint16_t)used + n <= TX_RING - 1u;
-    if (ok) {
-        uint8_t head = g_tx_head;
-        for (uint8_t i = 0; i < n; i++)
-            g_tx[head++] = bytes[i];
-        g_tx_head = head;
-        UCSR0B |= _BV(UDRIE0);
-    }
-    SREG = s;
-    return ok;
+    /* Single producer (main loop), single consumer (UDRE interrupt): no
+     * interrupt lock, so the copy never delays the timer interrupts. */
+    uint8_t head = g_tx_head;
+    uint8_t used = (uint8_t)(head - g_tx_tail);
+    if ((uint16_t)used + n > TX_RING - 1u)
+        return 0;
+    for (uint8_t i = 0; i < n; i++)
+        g_tx[(uint8_t)(head + i)] = bytes[i];
+    g_tx_head = (uint8_t)(head + n);
+    UCSR0B |= _BV(UDRIE0); /* the interrupt only ever clears it when the ring is empty */
+    return 1;
 }
 
 uint32_t hal_device_id(void)

@@ -1,0 +1,236 @@
+"""Firmware in the loop: the real AVR ELF running in simavr (issue 5, item 4c).
+
+``vpigeon-simavr`` loads ``build/avr/vpigeon-fw.elf``, bridges the simulated
+UART to a pty and logs every change of the sync pin (PB1/OC1A) with its
+simulated cycle count. These tests talk to it with pyserial and the protocol
+codec of ``firmware_bridge`` and check the pin against the replies:
+
+- PULSE drives the pin active for the configured width, in simulated cycles;
+- ACK timestamps agree with the pin edges;
+- PING/PONG clock sync converges (ClockSync over real round trips);
+- input capture timestamps photodiode edges; STOP cuts a pulse short;
+- garbage and corrupt frames are counted and the receiver resyncs.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import serial
+
+from conftest import require, require_program
+from firmware_bridge import messages as m
+from firmware_bridge.clocksync import ClockSync, PingSample
+from firmware_bridge.codec import FrameDecoder
+
+FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
+SIMAVR = Path("/tmp/dbg") if __import__("os").environ.get("DBG") else FW_DIR / "build" / "vpigeon-simavr"
+CPU_HZ = 16_000_000
+CYCLES_PER_US = CPU_HZ // 1_000_000
+
+
+@pytest.fixture(scope="module")
+def simavr_binary() -> Path:
+    require_program("make", "apt-get install make")
+    require_program("avr-gcc", "apt-get install gcc-avr avr-libc binutils-avr")
+    require("simavr headers (libsimavr-dev)", Path("/usr/include/simavr/sim_avr.h").exists(),
+            "apt-get install libsimavr-dev libelf-dev")
+    require("a C compiler (cc)", shutil.which("cc") is not None, "apt-get install gcc")
+    build = subprocess.run(["make", "-s", "-C", str(FW_DIR), "simavr"], capture_output=True, text=True, timeout=300)
+    assert build.returncode == 0, build.stdout + build.stderr
+    return SIMAVR
+
+
+class SimAvrDevice:
+    """A running vpigeon-simavr and a raw protocol link to it over its pty."""
+
+    def __init__(self, binary: Path, tmp: Path, *args: str):
+        self.edges_path = tmp / "edges.csv"
+        self.proc = subprocess.Popen([str(binary), "--edges", str(self.edges_path), *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.path = self.proc.stdout.readline().strip()
+        assert self.path.startswith("/dev/"), self.proc.stderr.read()
+        self.port = serial.Serial(self.path, baudrate=500000, timeout=0.01)
+        self.decoder = FrameDecoder(synced=False)
+        self.seq = 0
+        self.received: list[tuple[int, object]] = []  # (host ns, message)
+
+    def send(self, message, raw_prefix: bytes = b"") -> int:
+        """Write one message (after optional raw bytes); returns the host ns of the write."""
+        data = raw_prefix + m.encode(message, self.seq)
+        self.seq = (self.seq + 1) & 0xFF
+        t = time.monotonic_ns()
+        self.port.write(data)
+        return t
+
+    def poll(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            data = self.port.read(max(1, self.port.in_waiting))
+            now = time.monotonic_ns()
+            for payload in self.decoder.feed(data):
+                self.received.append((now, m.decode_payload(payload).message))
+
+    def wait_for(self, kind: type, count: int = 1, timeout: float = 3.0) -> list:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and len(self.of(kind)) < count:
+            self.poll(0.02)
+        return self.of(kind)
+
+    def of(self, kind: type) -> list:
+        return [msg for _, msg in self.received if isinstance(msg, kind)]
+
+    def hello(self) -> m.Info:
+        for _ in range(30):
+            self.send(m.Hello(), raw_prefix=b"\x00")
+            if self.wait_for(m.Info, timeout=0.1):
+                return self.of(m.Info)[0]
+        raise AssertionError("no INFO from the simulated device")
+
+    def edges(self) -> list[tuple[int, int]]:
+        """(cycle, level) for every change of the sync pin."""
+        rows = [line.split(",") for line in self.edges_path.read_text().split()]
+        return [(int(c), int(level)) for c, level in rows]
+
+    def stop(self) -> int:
+        self.port.close()
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        return self.proc.wait(10)
+
+
+@pytest.fixture
+def device(simavr_binary, tmp_path):
+    dev = SimAvrDevice(simavr_binary, tmp_path, "--photodiode-latency-us", "6000")
+    yield dev
+    dev.stop()
+
+
+def _configure(dev: SimAvrDevice, **fields) -> None:
+    cfg = m.Config(**{"heartbeat_ms": 0, "host_timeout_ms": 0, **fields})
+    dev.send(cfg)
+    acks = dev.wait_for(m.ConfigAck)
+    assert acks and acks[-1].pulse_width_us == cfg.pulse_width_us
+
+
+def test_info_reports_the_avr(device):
+    info = device.hello()
+    assert (info.proto_version, info.cpu_hz, info.timestamp_hz) == (1, CPU_HZ, 1_000_000)
+
+
+def test_pulse_width_in_cycles_and_ack_times_match_edges(device):
+    device.hello()
+    _configure(device, pulse_width_us=1000)
+    widths = [10, 100, 1000, 0, 5000, 20000, 45000]  # 0 = the configured 1000 us
+    for i, w in enumerate(widths):
+        device.send(m.Pulse(i, w))
+        device.wait_for(m.Ack, count=i + 1)
+        device.poll(0.06)
+    acks = device.of(m.Ack)
+    assert [a.frame_id for a in acks] == list(range(len(widths)))
+    device.poll(0.1)
+    edges = device.edges()
+    rises = [c for c, level in edges if level == 1]
+    falls = [c for c, level in edges if level == 0]
+    assert len(rises) == len(falls) == len(widths), edges
+    for w, r, f in zip(widths, rises, falls):
+        expected = (w or 1000) * CYCLES_PER_US
+        assert abs((f - r) - expected) <= 1, (w, f - r)  # output compare: exact to a cycle
+    # device µs of each leading edge = ACK.t_us + a constant (the timer's start)
+    offsets = [r / CYCLES_PER_US - a.t_us for r, a in zip(rises, acks)]
+    assert max(offsets) - min(offsets) <= 1.0, offsets
+
+
+def test_queued_pulses_start_10us_after_the_previous(device):
+    device.hello()
+    _configure(device, pulse_width_us=5000)  # longer than a PULSE takes on the wire: they queue
+    for i in range(6):
+        device.send(m.Pulse(100 + i, 0))
+    device.wait_for(m.Ack, count=5)
+    device.wait_for(m.Error)
+    device.poll(0.05)
+    acks, errors = device.of(m.Ack), device.of(m.Error)
+    assert len(acks) == 5 and errors and errors[0].code == m.ERR_BUSY
+    assert [b.t_us - a.t_us for a, b in zip(acks, acks[1:])] == [5010] * 4
+    device.poll(0.05)
+    rises = [c for c, level in device.edges() if level == 1]
+    assert [b - a for a, b in zip(rises, rises[1:])] == pytest.approx([5010 * CYCLES_PER_US] * 4, abs=1)
+
+
+def test_photodiode_input_capture_and_stop(device):
+    device.hello()
+    _configure(device, pulse_width_us=1000)
+    for i in range(4):
+        device.send(m.Pulse(i, 0))
+        device.wait_for(m.Ack, count=i + 1)
+        device.poll(0.02)
+    pds = device.wait_for(m.Photodiode, count=4)
+    acks = device.of(m.Ack)
+    assert [p.edge for p in pds[:4]] == [1, 0, 1, 0]  # the simulated patch toggles per frame
+    assert [p.count for p in pds[:4]] == [1, 2, 3, 4]
+    assert [p.t_us - a.t_us for p, a in zip(pds, acks)] == pytest.approx([6000] * 4, abs=1)
+    device.send(m.Pulse(99, 50000))
+    device.wait_for(m.Ack, count=5)
+    device.poll(0.01)
+    device.send(m.Stop())
+    stopped = device.wait_for(m.Stopped)
+    device.poll(0.05)
+    rise, fall = [c for c, _ in device.edges()][-2:]
+    assert (fall - rise) < 45000 * CYCLES_PER_US  # cut short, not the full 50 ms
+    lead_us = device.of(m.Ack)[-1].t_us
+    assert 0 <= stopped[0].t_us - lead_us < 50000
+    assert device.edges()[-1][1] == 0
+
+
+def test_corrupt_input_is_counted_and_the_receiver_resyncs(device):
+    device.hello()
+    _configure(device, heartbeat_ms=200)
+    good = m.encode(m.Ping(7), 0)
+    corrupt = bytearray(good)
+    corrupt[3] ^= 0x10
+    device.port.write(b"\x55\xaa\x13" * 50 + b"\x00")  # 150 bytes of garbage: one overrun frame
+    device.port.write(bytes(corrupt))                   # CRC error
+    device.port.write(good[:5] + b"\x00")               # truncated
+    device.send(m.Ping(0xC0FFEE))
+    pongs = device.wait_for(m.Pong)
+    assert pongs and pongs[0].token == 0xC0FFEE
+    heartbeats = device.wait_for(m.Heartbeat, count=2)
+    assert heartbeats[-1].rx_errors == 3
+    assert heartbeats[-1].status & m.STATUS_RX_OVERRUN
+
+
+def test_ping_pong_clock_sync_converges(device):
+    device.hello()
+    _configure(device)
+    sync = ClockSync(window=64, best_fraction=0.5, min_span_us=1_000_000)
+    samples = []
+    for token in range(60):
+        h0 = device.send(m.Ping(token))
+        end = time.monotonic() + 1.0
+        pong = None
+        while pong is None and time.monotonic() < end:
+            data = device.port.read(max(1, device.port.in_waiting))  # returns at the first byte
+            h3 = time.monotonic_ns()
+            for payload in device.decoder.feed(data):
+                msg = m.decode_payload(payload).message
+                if isinstance(msg, m.Pong) and msg.token == token:
+                    pong = msg
+        assert pong is not None, f"no PONG for token {token}"
+        sample = PingSample(h0, pong.t_rx_us, pong.t_tx_us, h3)
+        samples.append(sample)
+        sync.add(sample)
+        time.sleep(0.03)
+    assert sync.ready
+    # 500 kbaud: a PING (10 bytes) and a PONG (18 bytes) take ~0.6 ms on the wire
+    assert 0 < sync.min_rtt_ns < 5_000_000
+    assert sync.uncertainty_ns < 5_000_000
+    assert abs(sync.drift_ppm) < 2000  # simulated time paced to host time
+    # the fit puts each late PONG's device time inside its own round trip
+    late = samples[-10:]
+    inside = [s.h0_ns - sync.uncertainty_ns <= sync.to_host_ns((s.t1_us + s.t2_us) // 2) <= s.h3_ns + sync.uncertainty_ns
+              for s in late]
+    assert all(inside)
