@@ -233,6 +233,16 @@ def pipelined_frames(rt, steps: int) -> dict:
     return {"critical_path": percentiles_us(crit), "cpu_per_frame": percentiles_us(cpu)}
 
 
+def _same_frames(a, b, n: int = 200) -> bool:
+    """Whether two runtime models give bit-identical frames for the same seed."""
+    fa, fb = np.zeros((n, 24), np.float32), np.zeros((n, 24), np.float32)
+    for rt, frames in ((a, fa), (b, fb)):
+        rt.reset(11)
+        for t in range(n):
+            rt.step_generate(frames[t])
+    return fa.tobytes() == fb.tobytes()
+
+
 def fillin_paths(model, rt, steps: int, ref_steps: int) -> dict:
     from model_export.crbm import dynamic_biases
     from model_export.fillin import free_energy_fill
@@ -354,6 +364,10 @@ def run_benchmark(model, steps: int, ref_steps: int) -> dict:
             out = np.zeros(24, np.float32)
             results[f"runtime_{precision}"] = percentiles_us(time_calls(lambda: rt.step_generate(out), steps))
         results["runtime_int8_pipelined"] = pipelined_frames(rts["int8"], steps)
+        two = RuntimeModel.load(bundle, precision="int8", threads=2)
+        out2 = np.zeros(24, np.float32)
+        results["runtime_int8_2threads"] = percentiles_us(time_calls(lambda: two.step_generate(out2), steps))
+        results["runtime_int8_2threads"]["bit_identical_to_1_thread"] = _same_frames(rts["int8"], two)
         results.update(fillin_paths(model, rts["float32"], steps, ref_steps))
     cost = step_cost(model)
     for name, r in results.items():

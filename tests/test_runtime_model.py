@@ -203,6 +203,7 @@ def test_bench_model_reports_every_path(tmp_path, model2, capsys):
     from benchmarks import model_step
     report = model_step.run_benchmark(model2, steps=30, ref_steps=5)
     assert set(report["results"]) == {"numpy_reference", "onnx_first_built", "runtime_float32", "runtime_int8",
+                                      "runtime_int8_2threads",
                                       "runtime_int8_pipelined", "fillin_runtime", "fillin_scipy_cg"}
     leaves = [v for r in report["results"].values() for v in (r.values() if "critical_path" in r else [r])]
     for x in leaves:
