@@ -160,7 +160,8 @@ BY_TYPE: dict[int, type] = {cls.TYPE: cls for cls in BY_NAME.values()}
 _STRUCTS: dict[int, struct.Struct] = {cls.TYPE: struct.Struct(cls.FORMAT) for cls in BY_NAME.values()}
 
 #: ERROR.code values
-ERROR_CODES = {1: "BAD_CRC", 2: "BAD_LENGTH", 3: "UNKNOWN_TYPE", 4: "BAD_ARG", 5: "BUSY", 6: "OVERRUN", 7: "NOT_CONFIGURED"}
+ERROR_CODES = {1: "BAD_CRC", 2: "BAD_LENGTH", 3: "UNKNOWN_TYPE", 4: "BAD_ARG", 5: "BUSY", 6: "OVERRUN",
+               7: "NOT_CONFIGURED"}
 ERR_BAD_ARG, ERR_BUSY = 4, 5
 #: HEARTBEAT.status bits
 STATUS_CONFIGURED, STATUS_PULSE_ACTIVE, STATUS_BARCODE_ACTIVE = 0x01, 0x02, 0x04

@@ -17,6 +17,7 @@ from firmware_bridge.host import SyncClient
 from vpigeon import cli
 from vpigeon.errors import DeviceError
 
+from test_bridge_firmware_host import build_fw_host
 from test_bridge_usb import FakeBackend, FakeUsbDevice
 
 
@@ -67,13 +68,15 @@ def test_virtual_sim_serves_on_a_pty_until_sigterm():
     _serve_and_ping(["device", "virtual", "--kind", "sim", "--url", "sim://?latency_us=100"])
 
 
-def test_virtual_host_serves_the_firmware_host_build(fw_host_binary):
+def test_virtual_host_serves_the_firmware_host_build():
+    build_fw_host()
     _serve_and_ping(["device", "virtual", "--kind", "host"])
 
 
 def test_virtual_simavr_serves_the_avr_elf_in_simavr():
     require_program("avr-gcc", "apt-get install -y gcc-avr avr-libc")
-    require("simavr headers", Path("/usr/include/simavr/sim_avr.h").exists(), "apt-get install -y libsimavr-dev libelf-dev")
+    require("simavr headers", Path("/usr/include/simavr/sim_avr.h").exists(),
+            "apt-get install -y simavr libsimavr-dev libelf-dev")
     cli_device.firmware_binary("simavr")
     _serve_and_ping(["device", "virtual", "--kind", "simavr"])
 
@@ -85,8 +88,6 @@ def test_virtual_without_toolchain_is_a_clear_error(monkeypatch, tmp_path):
         cli_device.firmware_binary("simavr")
     assert "apt-get install" in err.value.hint
 
-
-from test_bridge_firmware_host import fw_host_binary  # noqa: E402,F401  (the module-scoped build fixture)
 
 
 def test_info_reports_device_config_heartbeat_and_counters(capsys):

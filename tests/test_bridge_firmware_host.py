@@ -22,8 +22,8 @@ FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
 FW_HOST = FW_DIR / "build" / "vpigeon-fw-host"
 
 
-@pytest.fixture(scope="module")
-def fw_host_binary() -> Path:
+def build_fw_host() -> Path:
+    """``make host`` (incremental); skip locally / fail in CI without a C toolchain."""
     require_program("make", "apt-get install -y make")
     require("a C compiler (cc)", shutil.which("cc") is not None or shutil.which("gcc") is not None,
             "apt-get install -y gcc")
@@ -31,6 +31,11 @@ def fw_host_binary() -> Path:
     assert build.returncode == 0, build.stdout + build.stderr
     assert FW_HOST.exists()
     return FW_HOST
+
+
+@pytest.fixture(scope="module")
+def fw_host_binary() -> Path:
+    return build_fw_host()
 
 
 class FwHost:
