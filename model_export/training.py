@@ -186,8 +186,9 @@ def run_epoch(state: TrainerState, frames: np.ndarray, index: np.ndarray,
         past = past_matrix(frames, idx, N)
         if config.past_noise_std > 0:
             past = past + config.past_noise_std * rng.standard_normal(past.shape).astype(past.dtype)
-        grads, err = cd_gradients(params, frames[idx], past, config.cd_k, rng)
-        apply_update(params, state.velocity, grads, momentum, config)
+        with np.errstate(over="ignore", invalid="ignore"):   # the NaN guard reports these
+            grads, err = cd_gradients(params, frames[idx], past, config.cd_k, rng)
+            apply_update(params, state.velocity, grads, momentum, config)
         if not np.isfinite(err):
             _nan_guard(params, name, state.epoch, b)
         errors.append(err)
