@@ -106,9 +106,7 @@ class SessionFactory:
     def __call__(self, args: dict, now_ns: int) -> SessionRun:
         mode, seed, trial = self.resolve_mode(args)
         cfg = self.cfg
-        schedule = FrameSchedule(0, cfg.display.refresh_hz, cfg.loop.drop_threshold)
-        schedule = FrameSchedule(now_ns + 3 * schedule.period_ns, cfg.display.refresh_hz,
-                                 cfg.loop.drop_threshold)
+        schedule = FrameSchedule(now_ns, cfg.display.refresh_hz, cfg.loop.drop_threshold)
         engine = self.engine()
         engine.set_mode(mode, seed, trial)
         ring = FrameRing(cfg.loop.ring_records)
@@ -273,13 +271,23 @@ class Daemon:
                 if self.seconds:
                     args["seconds"] = self.seconds
                 self.loop.submit("start", args, self._check_autostart)
-            self.loop.run()
+            self._run_loop()
         finally:
             self.notifier.stopping()
             leave_realtime(rt)
             restore()
             self._close()
         return 0
+
+    def _run_loop(self) -> None:
+        try:
+            self.loop.run()
+        except Exception as exc:
+            run = self.loop.run_
+            if run is not None:
+                run.event("error", {"type": type(exc).__name__, "message": str(exc)})
+            logger.error("rig loop failed at frame %s: %s", getattr(run, "k", "-"), exc)
+            raise
 
     def _check_autostart(self, reply: dict) -> None:
         if not reply.get("ok"):

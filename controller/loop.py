@@ -78,6 +78,15 @@ class SessionRun:
     stall_at: int = -1
     stall_ns: int = 0
     info: dict = dataclasses.field(default_factory=dict)
+    lead_slots: int = 3  # slot 0 is due this many periods after the session is ready
+
+    def begin(self, now_ns: int) -> None:
+        """Anchor the schedule: slot 0 at ``now_ns`` + ``lead_slots`` periods (once, never again)."""
+        s = self.schedule
+        t0_ns = now_ns + self.lead_slots * s.period_ns
+        self.schedule = FrameSchedule(t0_ns, s.rate_hz, s.drop_threshold)
+        if self.log is not None:
+            self.log.set_meta("t0_ns", t0_ns)
 
     def event(self, kind: str, detail: dict) -> None:
         if self.log is not None:
@@ -94,7 +103,7 @@ class RigLoop:
     device : SyncDevice
     open_session : callable
         ``open_session(args: dict, now_ns: int) -> SessionRun`` (the daemon's factory;
-        it sets the first mode and puts slot 0 a little after ``now_ns``).
+        it sets the first mode; the loop anchors the schedule once it returns).
     resolve_mode : callable
         ``resolve_mode(args: dict) -> (mode, seed, trial)`` validates a mode request.
     notifier : SdNotifier, optional
@@ -139,8 +148,10 @@ class RigLoop:
 
     def _cmd_start(self, args: dict) -> dict:
         self.resolve_mode(args)  # validate before opening anything
-        self.run_ = self.open_session(args, self.clock.now_ns())
-        return {"session": self.run_.info.get("path", "")}
+        run = self.open_session(args, self.clock.now_ns())
+        run.begin(self.clock.now_ns())  # anchored after the (slow) session open
+        self.run_ = run
+        return {"session": run.info.get("path", "")}
 
     def _cmd_mode(self, args: dict) -> dict:
         run = self.run_
@@ -151,8 +162,9 @@ class RigLoop:
         return {"mode": mode, "frame": run.k}
 
     def _cmd_stall(self, args: dict) -> dict:
+        """Stall the first presented slot >= ``frame`` (default: the next) for ``ms``."""
         run = self.run_
-        run.stall_at = int(args.get("frame", run.k))
+        run.stall_at = max(run.k, int(args.get("frame", run.k)))
         run.stall_ns = int(float(args.get("ms", 100)) * 1e6)
         return {"stall_at": run.stall_at, "stall_ms": run.stall_ns / 1e6}
 
@@ -167,13 +179,17 @@ class RigLoop:
         self.state = "stopping"
         run.event("session_end", {"reason": why, "frames": run.k, "dropped": run.dropped})
         if run.log is not None:
+            counters = getattr(self.device, "counters", None)
+            if counters is not None:
+                run.log.set_meta("device_counters", counters())
             run.log.close()
         self.last_session = {"session": run.info.get("path", ""), "frames": run.k,
                              "presented": run.presented, "dropped": run.dropped}
         self.run_ = None
         self.sessions_done += 1
-        self.target.draw_blank(False)
-        self.target.present()
+        if why != "fault":  # after a fault the target may be unusable; the daemon closes it
+            self.target.draw_blank(False)
+            self.target.present()
         return self.last_session
 
     # -- running -------------------------------------------------------------
@@ -202,12 +218,15 @@ class RigLoop:
         now = clock.now_ns()
         if run.schedule.is_missed(k, now):
             # one decision from one timestamp: every slot already missed now is dropped
-            for j in range(k, run.schedule.first_playable(k, now)):
+            end = run.schedule.first_playable(k, now)
+            for j in range(k, end if run.stop_at is None else min(end, run.stop_at)):
                 self._drop_slot(run, j, now)
             return
         clock.sleep_until_ns(scheduled)
         started = clock.now_ns()
-        if k == run.stall_at:
+        if 0 <= run.stall_at <= k:  # injected stall: the first slot shown from stall_at on
+            run.stall_at = -1
+            run.event("stall", {"ms": run.stall_ns / 1e6})
             clock.sleep_until_ns(started + run.stall_ns)
         engine = run.engine
         model_frame = engine.advance_to_slot(k)

@@ -44,6 +44,8 @@ class FrameSchedule:
 
     def __init__(self, t0_ns: int, rate_hz: float, drop_threshold: float = 0.5):
         self.t0_ns = int(t0_ns)
+        self.rate_hz = float(rate_hz)
+        self.drop_threshold = float(drop_threshold)
         rate = exact_rate(rate_hz)
         self._num = NS_PER_S * rate.denominator  # deadline = t0 + k * num // den
         self._den = rate.numerator

@@ -116,7 +116,7 @@ class SessionLog:
         self.unjoined_photodiode = 0
         self._stop = threading.Event()
         self._final = False
-        self._device_up = None
+        self._link_counts: dict[str, int] = {}
         self._db = connect(self.path, create=True)
         with self._db:
             self._db.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
@@ -144,6 +144,10 @@ class SessionLog:
         else:
             self._final = True
             self.flush()
+        stats = {"frames_written": self.frames_written, "ring_overruns": self.ring.overruns,
+                 "unjoined_acks": self.unjoined_acks, "unjoined_photodiode": self.unjoined_photodiode}
+        with self._db:
+            self._db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", ("log_stats", json.dumps(stats)))
         self._db.close()
 
     def _run(self) -> None:
@@ -192,12 +196,15 @@ class SessionLog:
         if hasattr(src, "drain_photodiode"):
             self._pending_pd.extend((int(r[0]), int(r[1]), _host_or_none(r[2]), 0)
                                     for r in src.drain_photodiode())
-        connected = getattr(src, "connected", None)
-        if connected is not None and connected != self._device_up:
-            if self._device_up is not None or not connected:
-                self.event("device_connect" if connected else "device_disconnect",
-                           detail={"url": getattr(getattr(src, "transport", None), "url", None)})
-            self._device_up = connected
+        link = getattr(src, "link", None)
+        counts = getattr(link, "counters", None)
+        if counts is not None:  # SyncClient: log each disconnect / reconnect since the last flush
+            url = getattr(getattr(src, "transport", None), "url", None)
+            for kind, attr in (("device_disconnect", "disconnects"), ("device_connect", "reconnects")):
+                now, before = getattr(counts, attr), self._link_counts.get(attr, getattr(counts, attr))
+                for n in range(before, now):
+                    self.event(kind, detail={"url": url, "count": n + 1})
+                self._link_counts[attr] = now
 
     def _join_sync(self) -> None:
         """Join pending sync records; each is ``(a, device_us, host_ns, flushes_waited)``."""

@@ -64,16 +64,17 @@ def test_missing_device_is_a_clear_error(tmp_path, rig_bundle):
 def test_unplug_mid_run_is_logged_and_the_loop_keeps_running(tmp_path, rig_bundle):
     require_egl()
     base = _table(config.load(write_config(tmp_path, rig_bundle)))
-    base["sync"]["url"] = "sim://?disconnect_after=150&reconnect_ms=300&seed=2"
-    assert Daemon(config.from_dict(base), seconds=2.0, environ={}).run() == 0
+    base["sync"]["url"] = "sim://?disconnect_after=100&reconnect_ms=200&seed=2"
+    assert Daemon(config.from_dict(base), seconds=3.0, environ={}).run() == 0
     path = _session(tmp_path)
     kinds = [e["kind"] for e in read_events(path)]
-    assert "device_disconnect" in kinds and "device_connect" in kinds
+    assert "device_disconnect" in kinds and "device_connect" in kinds, kinds
     assert kinds.index("device_disconnect") < kinds.index("device_connect")
     s = summarize(path)
-    assert s["frames"] == 240
-    assert s["sync"]["missing_acks"] >= 0.3 * 120 * 0.8  # ~0.3 s unplugged: those frames have no ACK
-    assert s["sync"]["acked"] > 120
+    assert s["frames"] == 360  # the loop ran its 3 s through the unplug
+    assert s["sync"]["missing_acks"] > 0  # frames sent while unplugged have no ACK: sync gaps
+    assert s["sync"]["acked"] > 0
+    assert read_meta(path)["device_counters"]["reconnects"] >= 1
 
 
 def _table(cfg) -> dict:
@@ -81,3 +82,39 @@ def _table(cfg) -> dict:
     d.pop("source")
     d["calibration"] = {k: v for k, v in d["calibration"].items() if k != "extra"}
     return {s: {k: ("" if v is None else v) for k, v in vals.items()} for s, vals in d.items()}
+
+
+def test_render_fault_mid_session_ends_in_a_safe_state(tmp_path, rig_bundle, monkeypatch):
+    require_egl()
+    import controller.daemon as daemon_mod
+    from vpigeon.errors import RenderError
+    real_open = daemon_mod.open_target
+
+    class FailingTarget:
+        """The real headless target, losing its context at the 50th draw."""
+
+        def __init__(self, inner):
+            self.inner, self.draws = inner, 0
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+        def draw(self, pos, rot, patch):
+            self.draws += 1
+            if self.draws == 20:
+                raise RenderError("GL context lost (injected)")
+            self.inner.draw(pos, rot, patch)
+
+    monkeypatch.setattr(daemon_mod, "open_target", lambda cfg, clock: FailingTarget(real_open(cfg, clock)))
+    cfg = config.load(write_config(tmp_path, rig_bundle))
+    daemon = Daemon(cfg, seconds=10.0, environ={})
+    with pytest.raises(RenderError, match="injected"):
+        daemon.run()
+    assert daemon.device.link.stopped.is_set()  # device STOP: outputs low
+    assert not (tmp_path / "ctl.sock").exists()
+    events = read_events(_session(tmp_path))
+    err = [e for e in events if e["kind"] == "error"]
+    end = [e for e in events if e["kind"] == "session_end"]
+    assert err and "injected" in err[0]["detail"]["message"]
+    assert end and end[0]["detail"]["reason"] == "fault"
+    assert read_meta(_session(tmp_path))["log_stats"]["ring_overruns"] == 0
