@@ -4,9 +4,12 @@
   ``time.sleep``) until ``spin_ns`` before the deadline, then spins on
   ``time.monotonic_ns`` so the wake-up lateness is a few µs, not the
   ~0.2-1.7 ms of a plain sleep (docs/rig.md).
-- :class:`VsyncClock`: a window with swap interval 1 paces the loop by
-  itself: ``present()`` returns after the swap, so waiting is a no-op and the
-  presented timestamps are the window target's.
+- :class:`VsyncClock`: a window with swap interval 1 is paced by its swap:
+  ``present()`` returns after the vertical blank and its timestamp is the
+  window target's. The clock wakes the loop ``lead_ns`` before each deadline
+  (default 3/4 of a period) so the frame is drawn in time for that vblank;
+  on a display that does not honour the swap interval the loop still runs at
+  the scheduled rate instead of running ahead.
 - :class:`FakeClock`: time only moves when the code under test sleeps or a
   test advances it; used for exact, timing-free tests of the schedule.
 """
@@ -41,14 +44,21 @@ class MonotonicClock:
             pass
 
 
-class VsyncClock:
-    """Clock of a vsync-locked window: the swap in ``present()`` does the waiting."""
+class VsyncClock(MonotonicClock):
+    """Clock of a vsync-locked window: wake ``lead_ns`` early, the swap does the rest.
 
-    def now_ns(self) -> int:
-        return time.monotonic_ns()
+    Parameters
+    ----------
+    lead_ns : int
+        How long before a deadline the loop starts the frame (ns).
+    """
+
+    def __init__(self, lead_ns: int = 6_250_000, spin_ns: int = 300_000):
+        super().__init__(spin_ns)
+        self.lead_ns = int(lead_ns)
 
     def sleep_until_ns(self, deadline_ns: int) -> None:
-        """No-op: the next ``present()`` blocks until the vertical blank."""
+        super().sleep_until_ns(deadline_ns - self.lead_ns)
 
 
 class FakeClock:

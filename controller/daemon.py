@@ -238,7 +238,10 @@ class Daemon:
 
     def _open(self) -> None:
         cfg = self.cfg
-        clock = VsyncClock() if cfg.display.target == "window" else MonotonicClock(cfg.loop.spin_us * 1000)
+        spin_ns = cfg.loop.spin_us * 1000
+        period_ns = int(1e9 / cfg.display.refresh_hz)
+        clock = (VsyncClock(lead_ns=3 * period_ns // 4, spin_ns=spin_ns) if cfg.display.target == "window"
+                 else MonotonicClock(spin_ns))
         model = open_model(cfg)
         target = open_target(cfg, clock)
         self.parts.append(target)

@@ -1,0 +1,47 @@
+"""The daemon with the window target (fullscreen, swap interval 1) under Xvfb."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from conftest import require_program
+from controller.session_read import read_frames, read_meta
+from test_daemon_helpers import ROOT, rig_bundle, write_config  # noqa: F401
+
+
+@pytest.fixture(scope="module")
+def xvfb_display():
+    xvfb = require_program("Xvfb", "apt-get install -y xvfb")
+    proc = subprocess.Popen([xvfb, "-displayfd", "1", "-screen", "0", "320x240x24", "-nolisten", "tcp"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    number = proc.stdout.readline().decode().strip()
+    if not number:
+        proc.kill()
+        pytest.fail("Xvfb did not report its display number")
+    yield f":{number}"
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def test_window_daemon_runs_a_session(tmp_path, rig_bundle, xvfb_display):
+    cfg = write_config(tmp_path, rig_bundle)
+    cfg.write_text(cfg.read_text().replace("[display]\n", '[display]\ntarget = "window"\nmonitor = "0"\n'))
+    env = {**os.environ, "DISPLAY": xvfb_display}
+    env.pop("NOTIFY_SOCKET", None)
+    proc = subprocess.run([sys.executable, "-m", "vpigeon.cli", "run", "--config", str(cfg), "--seconds", "1"],
+                          env=env, cwd=ROOT, capture_output=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+    (session,) = sorted((tmp_path / "sessions").glob("*.sqlite"))
+    rows = read_frames(session)
+    assert len(rows["frame_id"]) == 120
+    shown = rows["dropped"] == 0
+    assert shown.sum() > 30
+    # paced by the schedule, not run ahead: no frame was presented before its slot's lead time
+    period = read_meta(session)["period_ns"]
+    early = rows["scheduled_ns"][shown] - rows["started_ns"][shown]
+    assert early.max() <= period, early.max()
+    assert read_meta(session)["config"]["display"]["target"] == "window"
