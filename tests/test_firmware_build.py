@@ -50,3 +50,14 @@ def test_avr_build_fits_the_atmega328p():
     assert int(data.group(1)) < ATMEGA328P_SRAM_BYTES - STACK_RESERVE_BYTES
     hex_file = FIRMWARE / "build" / "avr" / "vpigeon-fw.hex"
     assert hex_file.read_text().startswith(":")
+
+
+def test_receive_path_survives_random_input_under_sanitizers():
+    """tests/fuzz_framer.c without clang: 20000 pseudo-random inputs into the core,
+    under ASan/UBSan; it aborts on a malformed reply, inconsistent counters, or a
+    good PING left unanswered after the garbage."""
+    require_program("cc", "apt-get install gcc")
+    result = _make("fuzz-smoke")
+    out = result.stdout + result.stderr
+    assert result.returncode == 0, out
+    assert "20000 inputs, no failure" in out

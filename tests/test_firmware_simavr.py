@@ -28,7 +28,7 @@ from firmware_bridge.clocksync import ClockSync, PingSample
 from firmware_bridge.codec import FrameDecoder
 
 FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
-SIMAVR = Path("/tmp/dbg") if __import__("os").environ.get("DBG") else FW_DIR / "build" / "vpigeon-simavr"
+SIMAVR = FW_DIR / "build" / "vpigeon-simavr"
 CPU_HZ = 16_000_000
 CYCLES_PER_US = CPU_HZ // 1_000_000
 
@@ -234,3 +234,31 @@ def test_ping_pong_clock_sync_converges(device):
     inside = [s.h0_ns - sync.uncertainty_ns <= sync.to_host_ns((s.t1_us + s.t2_us) // 2) <= s.h3_ns + sync.uncertainty_ns
               for s in late]
     assert all(inside)
+
+
+def test_sync_client_drives_the_simulated_avr_at_120hz(simavr_binary, tmp_path):
+    """The host library (SyncClient) against the real firmware: every frame ACKed,
+    each ACK time the leading edge the timer made, in simulated cycles."""
+    from firmware_bridge.host import SyncClient
+    from test_bridge_client import accounted, run_frames, wait_for
+
+    dev = SimAvrDevice(simavr_binary, tmp_path)
+    dev.port.close()  # SyncClient opens the pty itself
+    try:
+        with SyncClient(dev.path, config=m.Config(pulse_width_us=2000, heartbeat_ms=250)) as client:
+            assert client.info.cpu_hz == CPU_HZ
+            run_frames(client, 60)
+            assert wait_for(lambda: accounted(client) == 60)
+            acks = client.drain_acks()
+            counters = client.counters()
+        assert [a.frame_id for a in acks] == list(range(60)) and counters["acked"] == 60
+        edges = dev.edges()
+        rises = [c for c, level in edges if level == 1]
+        falls = [c for c, level in edges if level == 0]
+        assert len(rises) == 60 and edges[-1][1] == 0  # STOP on close: output idle
+        assert all(abs((f - r) - 2000 * CYCLES_PER_US) <= 1 for r, f in zip(rises, falls))
+        offsets = [r / CYCLES_PER_US - a.device_us for r, a in zip(rises, acks)]
+        assert max(offsets) - min(offsets) <= 1.0
+    finally:
+        dev.proc.terminate()
+        dev.proc.wait(10)

@@ -4,6 +4,7 @@
 #   make avr      build/avr/vpigeon-fw.{elf,hex} for the ATmega328P + size report
 #   make simavr   build/vpigeon-simavr    the AVR ELF in simavr, UART on a pty
 #   make fuzz     build/fuzz_framer       libFuzzer harness of the receive path (clang)
+#   make fuzz-smoke                       the same harness, random inputs, gcc + sanitizers
 #   make flash PORT=/dev/ttyACM0          avrdude, Arduino bootloader
 BUILD   := build
 CC      ?= cc
@@ -30,7 +31,7 @@ SIMAVR_LIBS   := $(shell pkg-config --libs --static simavr 2>/dev/null || echo -
 
 PORT ?= /dev/ttyACM0
 
-.PHONY: all host test avr simavr fuzz flash clean
+.PHONY: all host test avr simavr fuzz fuzz-smoke flash clean
 all: host test avr simavr
 
 host: $(BUILD)/vpigeon-fw-host
@@ -62,6 +63,14 @@ fuzz: $(BUILD)/fuzz_framer
 $(BUILD)/fuzz_framer: tests/fuzz_framer.c $(CORE) $(SIMHAL) $(HEADERS)
 	@mkdir -p $(BUILD)
 	clang -g -O1 -fsanitize=fuzzer,address,undefined -o $@ tests/fuzz_framer.c $(CORE) $(SIMHAL)
+
+# The same harness without clang: pseudo-random inputs under ASan/UBSan (a few seconds).
+fuzz-smoke: $(BUILD)/fuzz_smoke
+	./$(BUILD)/fuzz_smoke 20000
+$(BUILD)/fuzz_smoke: tests/fuzz_framer.c $(CORE) $(SIMHAL) $(HEADERS)
+	@mkdir -p $(BUILD)
+	$(CC) -O1 -g -DFUZZ_SMOKE -fsanitize=address,undefined -fno-sanitize-recover=undefined \
+	    -o $@ tests/fuzz_framer.c $(CORE) $(SIMHAL)
 
 flash: $(AVR_ELF)
 	avrdude -p m328p -c arduino -P $(PORT) -b 115200 -U flash:w:$(BUILD)/avr/vpigeon-fw.hex:i

@@ -48,8 +48,9 @@ uint32_t hal_out_safe(uint8_t active_low);
  * included) if there was one, else 0. */
 uint8_t hal_pd_pop(uint8_t *rising, uint32_t *t_us, uint32_t *count);
 
-/* UART receive: pop one byte. Returns 1 and fills byte and t_us (the time
- * the byte was received; exact for 0x00 delimiters) if there was one. */
+/* UART receive: pop one byte. Returns 1 and fills byte if there was one;
+ * for a 0x00 delimiter t_us is the time it was received (PONG.t_rx_us), for
+ * other bytes the board may leave t_us 0. */
 uint8_t hal_rx_pop(uint8_t *byte, uint32_t *t_us);
 
 /* UART receive overrun (bytes lost in the board's buffer) since the last call. */

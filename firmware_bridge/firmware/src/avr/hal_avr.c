@@ -394,8 +394,7 @@ uint8_t hal_rx_pop(uint8_t *byte, uint32_t *t_us)
                 *t_us = us_of(ovf_at(TCNT1), TCNT1);
             g_delims_read++;
         } else {
-            uint16_t t = TCNT1;
-            *t_us = us_of(ovf_at(t), t);
+            *t_us = 0; /* only delimiters carry a time (hal.h) */
         }
     }
     SREG = s;
