@@ -11,6 +11,7 @@ import importlib
 import sys
 
 BENCHMARKS: dict[str, tuple[str, str]] = {
+    "rig": ("benchmarks.rig_bench", "the full rig loop vs the naive loop (also: `vpigeon bench [--seconds S ...]`)"),
     "model": ("benchmarks.model_step", "latency of one CRBM generation / fill-in step vs the physical floor"),
     "train": ("benchmarks.train_speed", "CRBM training throughput"),
 }
@@ -24,7 +25,9 @@ def _usage() -> str:
 
 def main(argv: list[str]) -> int:
     args = list(argv[1:])
-    if not args or args[0] in ("-h", "--help", "help"):
+    if not args or (args[0].startswith("-") and args[0] not in ("-h", "--help")):
+        args = ["rig", *args]  # no benchmark named: the rig loop
+    if args[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0
     if args[0] not in BENCHMARKS:

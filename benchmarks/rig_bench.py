@@ -1,0 +1,172 @@
+"""``vpigeon bench``: the full rig loop against the naive loop, with where every microsecond goes.
+
+Runs, one after the other in this process, for the same resolution, mode and device:
+
+- ``ours``: the real rig loop (:mod:`benchmarks.rig_loop`: bundled paper-size
+  model, headless EGL render target, sync device, session log on);
+- ``ours_fifo``: the same with the loop thread in SCHED_FIFO (with ``--load``,
+  or ``--fifo on|both``; only where the OS permits it: the JSON says);
+- ``naive``: :mod:`benchmarks.naive_loop`, for ``--naive-seconds``.
+
+With ``--load N``, N CPU-burning processes run beside every variant. Output:
+a readable table, ``--json FILE`` (every figure, ours/naive ratios, the
+targets of issue 9, the machine) and a PNG next to it (histograms and time
+series of frame work and lateness, deadlines marked).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+from benchmarks import report
+from benchmarks.devices import DEVICE_KINDS, device_url
+from benchmarks.load import CpuBurners, fifo_permitted
+from benchmarks.naive_loop import run_naive
+from benchmarks.plots import plot_runs
+from benchmarks.rig_loop import RunSpec, run_rig
+from controller.schedule import FrameSchedule
+from vpigeon.errors import ConfigError
+
+FIFO_PRIORITY = 50
+
+
+def _parser(prog: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
+    p.add_argument("--seconds", type=float, default=30.0, help="rig-loop session length (default 30)")
+    p.add_argument("--resolution", default="1280x720", help="WxH of the headless target (default 1280x720)")
+    p.add_argument("--mode", choices=("generate", "playback"), default="generate",
+                   help="generate, or playback + fill-in of a synthetic trial (default generate)")
+    p.add_argument("--load", type=int, default=0, help="CPU-burning processes beside the rig (default 0)")
+    p.add_argument("--fifo", choices=("off", "on", "both"), default=None,
+                   help="loop thread in SCHED_FIFO: off, on, or both variants (default: both with --load, else off)")
+    p.add_argument("--device", choices=DEVICE_KINDS, default="sim",
+                   help="sim:// (in-process) or host (C firmware host build on a pty)")
+    p.add_argument("--naive-seconds", type=float, default=None,
+                   help="naive-loop length (default min(seconds, 60); 0 = no naive run)")
+    p.add_argument("--json", help="write every figure to this JSON file (the PNG goes next to it)")
+    p.add_argument("--out", help="folder for the session logs (default: a temporary folder)")
+    p.add_argument("--samples", type=int, default=0, help="MSAA samples of both render targets (default 0)")
+    p.add_argument("--trial", help="playback trial (.npz); default: `vpigeon synth` into the work folder")
+    return p
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--resolution {text!r} is not WxH", hint="use e.g. --resolution 1280x720") from None
+    return w, h
+
+
+def make_trial(work_dir: Path, frames: int = 2400, seed: int = 3) -> Path:
+    """A synthetic playback trial (``vpigeon synth``: feet occluded in ~10 % of frames)."""
+    from model_export.cli_data import main as data_main
+    path = work_dir / "trial.npz"
+    data_main(["synth", "--frames", str(frames), "--seed", str(seed), "--out", str(path)])
+    return path
+
+
+def machine(gl: dict | None) -> dict:
+    """CPU model, cores, GL renderer, load average, versions."""
+    model = "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numpy
+    import onnxruntime
+    return {"cpu_model": model, "cpus": os.cpu_count(), "gl": gl, "loadavg": os.getloadavg(),
+            "platform": platform.platform(), "python": platform.python_version(),
+            "numpy": numpy.__version__, "onnxruntime": onnxruntime.__version__}
+
+
+def _variants(args) -> list[tuple[str, int]]:
+    fifo = args.fifo or ("both" if args.load else "off")
+    out = [] if fifo == "on" else [("ours", 0)]
+    if fifo in ("on", "both"):
+        out.append(("ours_fifo", FIFO_PRIORITY))
+    return out
+
+
+def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
+    """Run every variant; returns (raw runs, summaries, run info)."""
+    size = parse_resolution(args.resolution)
+    trial = Path(args.trial) if args.trial else (make_trial(work_dir) if args.mode == "playback" else None)
+    warmup_s = min(5.0, args.seconds / 5)
+    naive_s = min(args.seconds, 60.0) if args.naive_seconds is None else args.naive_seconds
+    permitted = fifo_permitted(FIFO_PRIORITY)
+    runs, info = {}, {"fifo_permitted": permitted, "warmup_s": warmup_s, "naive_seconds": naive_s}
+    with CpuBurners(args.load), device_url(args.device) as url:
+        info["sync_url"] = url
+        for name, prio in _variants(args):
+            if prio and permitted is not True:
+                info[f"{name}_skipped"] = f"SCHED_FIFO not permitted ({permitted})"
+                continue
+            spec = RunSpec(args.seconds, size, args.mode, trial, url, prio, samples=args.samples)
+            runs[name] = run_rig(spec, work_dir / name, warmup_s)
+        info["gl"] = next(iter(runs.values()))["totals"]["render"] if runs else None
+    if naive_s > 0:
+        with CpuBurners(args.load), device_url(args.device) as url:
+            runs["naive"] = run_naive(naive_s, size, args.mode, _load_trial(trial), url,
+                                      work_dir / "naive", samples=args.samples,
+                                      warmup_s=min(5.0, naive_s / 5))
+    period = FrameSchedule(0, 120.0).period_ns
+    return runs, {name: report.summarize(r, period) for name, r in runs.items()}, info
+
+
+def _load_trial(trial):
+    if trial is None:
+        return None
+    from controller.trial import load_trial
+    return load_trial(trial)
+
+
+def build_report(args, argv: list[str], summaries: dict, info: dict) -> dict:
+    naive = summaries.get("naive")
+    ours_names = [n for n in summaries if n != "naive"]
+    return {
+        "format": "vpigeon-bench-rig", "version": 1, "command": " ".join(argv),
+        "spec": {"seconds": args.seconds, "resolution": args.resolution, "mode": args.mode,
+                 "load": args.load, "device": args.device, "rate_hz": 120.0, "samples": args.samples},
+        "machine": machine(info.get("gl")), "info": info, "variants": summaries,
+        "ratios": {n: report.ratios(summaries[n], naive) for n in ours_names} if naive else {},
+        "targets": {n: report.targets(summaries[n]) for n in ours_names},
+    }
+
+
+def main(argv: list[str]) -> int:
+    args = _parser(argv[0] if argv else "vpigeon bench").parse_args(argv[1:])
+    started = time.strftime("%Y%m%d-%H%M%S")
+    with tempfile.TemporaryDirectory(prefix="vpigeon-bench-") as tmp:
+        work_dir = Path(args.out) if args.out else Path(tmp)
+        runs, summaries, info = run_all(args, work_dir)
+        result = build_report(args, argv, summaries, info)
+        label = f"{args.mode} {args.resolution} load {args.load} device {args.device}"
+        sched = FrameSchedule(0, 120.0)
+        json_path = Path(args.json) if args.json else None
+        png = (json_path.with_suffix(".png") if json_path else
+               Path(f"bench-{args.mode}-{args.resolution}-{started}.png"))
+        result["png"] = str(plot_runs(runs, sched.period_ns, sched.threshold_ns, label, png))
+    naive = summaries.get("naive")
+    for name, s in summaries.items():
+        if name != "naive":
+            print(report.format_table(f"{name}: {label}", s, naive, result["ratios"].get(name)))
+            print("targets:", json.dumps(result["targets"][name]))
+    if naive is not None:
+        print(report.format_table(f"naive: {label} ({info['naive_seconds']:g} s)", naive))
+    print(f"SCHED_FIFO permitted: {info['fifo_permitted']}; GL: {(info.get('gl') or {}).get('renderer')}")
+    if json_path:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result, indent=2))
+        print(f"wrote {json_path}")
+    print(f"wrote {result['png']}")
+    return 0

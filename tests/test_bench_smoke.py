@@ -1,0 +1,113 @@
+"""Smoke runs of ``vpigeon bench`` (the rig-loop benchmark): every field there, sane types.
+
+Nothing here asserts a speed (speed lives in benchmarks/ and docs/performance.md).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from benchmarks import cli as bench_cli
+from benchmarks import report
+from controller.render.headless import egl_available
+from conftest import require
+
+_EGL_HINT = "apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri"
+
+
+def _check_stats(stats: dict) -> None:
+    assert stats["n"] > 0
+    for key in report.STATS:
+        assert isinstance(stats[key], float) and np.isfinite(stats[key])
+    assert stats["median_us"] <= stats["p99_us"] <= stats["p99_9_us"] <= stats["max_us"]
+
+
+def _check_variant(v: dict, frames: int) -> None:
+    assert v["frames"] == frames and 0 <= v["presented"] <= frames
+    for stage in report.STAGES:
+        if v["presented"]:
+            _check_stats(v["stages"][stage])
+    _check_stats(v["lateness"])
+    _check_stats(v["cpu_per_frame"])
+    assert v["cpu_per_frame"]["process_mean_us"] > 0
+    assert isinstance(v["dropped"]["loop_skipped"], int)
+    assert isinstance(v["dropped"]["grid_slots_without_new_frame"], int)
+    mem = v["memory"]
+    assert mem["peak_rss_bytes"] >= mem["rss_start_bytes"] > 0
+    assert isinstance(mem["rss_end_bytes"], int)
+
+
+def _check_report(res: dict, variants: set, frames: int, png) -> None:
+    assert res["format"] == "vpigeon-bench-rig" and set(res["variants"]) == variants
+    for name in variants - {"naive"}:
+        _check_variant(res["variants"][name], frames)
+        assert res["variants"][name]["totals"]["frames_logged"] == frames  # the session log has every slot
+        t = res["targets"][name]
+        assert {type(t[k]["reached"]) for k in t} == {bool}
+        if "naive" in variants:
+            r = res["ratios"][name]
+            assert set(r["stages"]) == set(report.STAGES)
+            assert all(v is None or v > 0 for v in r["lateness"].values())
+    if "naive" in variants:
+        naive = res["variants"]["naive"]
+        _check_variant(naive, naive["frames"])
+    assert res["machine"]["cpus"] >= 1 and res["info"]["gl"]["renderer"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bench_generate_sim_with_naive_baseline(tmp_path, capsys):
+    require("Mesa EGL (headless OpenGL 3.3)", egl_available(), _EGL_HINT)
+    out = tmp_path / "bench.json"
+    rc = bench_cli.main(["bench", "--seconds", "1", "--resolution", "96x64", "--naive-seconds", "0.5",
+                         "--json", str(out), "--out", str(tmp_path / "work")])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    _check_report(res, {"ours", "naive"}, 120, out.with_suffix(".png"))
+    assert res["spec"]["mode"] == "generate" and res["info"]["sync_url"].startswith("sim://")
+    text = capsys.readouterr().out
+    assert "log_enqueue" in text and "lateness" in text and "ours/naive" in text
+
+
+def test_bench_playback_host_firmware_under_load(tmp_path):
+    require("Mesa EGL (headless OpenGL 3.3)", egl_available(), _EGL_HINT)
+    require("gcc and make (firmware host build)", bool(shutil.which("gcc") and shutil.which("make")),
+            "apt-get install -y gcc make")
+    out = tmp_path / "bench.json"
+    rc = bench_cli.main(["bench", "rig", "--seconds", "1", "--resolution", "96x64", "--mode", "playback",
+                         "--device", "host", "--load", "1", "--naive-seconds", "0", "--json", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    fifo = res["info"]["fifo_permitted"]
+    _check_report(res, {"ours", "ours_fifo"} if fifo is True else {"ours"}, 120, out.with_suffix(".png"))
+    assert res["info"]["sync_url"].startswith("/") and res["spec"]["load"] == 1
+    if fifo is True:
+        assert res["variants"]["ours_fifo"]["totals"]["realtime"]["sched_fifo"] is True
+
+
+def test_bench_cli_keeps_named_benchmarks(capsys):
+    assert bench_cli.main(["bench", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "model" in text and "rig" in text
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 200), min_size=1, max_size=100, unique=True))
+def test_grid_slots_without_new_frame_counts_empty_slots(slots):
+    period = 8_333_333
+    presented = np.sort(np.array(slots, np.int64)) * period + 1000
+    scheduled = np.arange(len(slots), dtype=np.int64) * period
+    expected = max(slots) + 1 - len(slots)
+    assert report.grid_slots_without_new_frame(scheduled, presented, period) == expected
+
+
+def test_percentiles_and_ratios():
+    s = report.percentiles_us(np.array([1000, 2000, 3000, 4000], np.int64))
+    assert s["median_us"] == pytest.approx(2.5) and s["max_us"] == 4.0
+    assert report.percentiles_us(np.array([], np.int64))["median_us"] is None
+    assert report._ratio(1.0, 0) is None and report._ratio(1.0, 4.0) == 0.25
