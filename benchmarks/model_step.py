@@ -10,14 +10,18 @@ Paths timed, each for ``--steps`` steps (10,000 by default) in one process:
 - ``runtime_int8_pipelined``: the rig's way: ``step_generate`` (critical path,
   tick -> pose ready) with the frame prepared by ``prepare_generate`` after the
   previous one; total CPU per frame = both calls (thread CPU time);
+- ``runtime_int8_2threads``: two onnxruntime threads (and whether its frames
+  are bit-identical to one thread's);
 - ``fillin_runtime``: ``step_fillin`` with both feet missing; ``fillin_scipy_cg``:
   the scipy CG reference (``model_export.fillin.free_energy_fill``).
 
 The floor is measured in the same run: DRAM read bandwidth (streaming a
-256 MB array), single-thread float32 GEMM throughput (numpy/BLAS) and int8
-GEMM throughput (onnxruntime MatMulInteger). A path's floor is
+256 MB array with BLAS sdot) and single-thread onnxruntime GEMM throughput
+(512^3 float32/float64 MatMul, int8 MatMulInteger). A path's floor is
 ``max(weight bytes read per step / bandwidth, 2 * MACs per step / throughput)``.
-The machine is shared and noisy: compare paths within one run only.
+The machine is shared and noisy: compare paths within one run only. Weight
+bytes count each matrix once per step (W2 is re-read from cache by the Gibbs
+loop), so the floor is optimistic for the Gibbs part.
 """
 
 from __future__ import annotations
