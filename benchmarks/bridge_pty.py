@@ -4,7 +4,9 @@ Targets (each skipped with a note when unavailable):
 
 - ``fw-host-pty``: the C firmware's host build (``vpigeon-fw-host``) behind a pty;
 - ``fw-simavr-pty``: the real AVR ELF in simavr (``vpigeon-simavr``, paced to
-  real time), its UART bridged to a pty; host wall-clock figures;
+  real time), its UART bridged to a pty: host wall-clock figures, and the same
+  exchanges in *simulated* time from its ``--uart-log`` (first byte of the
+  request into the AVR's UART -> last byte of the reply out of it, 16 MHz cycles);
 - ``sim-pty``: the Python simulated device behind a pty (``PtyDeviceServer``);
 - ``sim``: the in-process ``sim://`` device (no link latency configured).
 
@@ -27,10 +29,14 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+from firmware_bridge import messages as m
+from firmware_bridge.codec import FrameError, decode_frame
 from firmware_bridge.host import SyncClient
 from firmware_bridge.simserve import PtyDeviceServer
 from firmware_bridge.transports.sim import SimTransport
@@ -106,10 +112,66 @@ def _firmware_target(kind: str, pings: int, pulses: int) -> dict:
         proc.wait(5)
 
 
+def uart_log_frames(path: Path, direction: str) -> list[tuple[int, int, object]]:
+    """Frames in a vpigeon-simavr ``--uart-log`` (``cycle,dir,byte``): ``[(first_cycle, last_cycle, message)]``."""
+    out, buf, first = [], bytearray(), 0
+    for line in path.read_text().split():
+        cycle, d, byte = line.split(",")
+        if d != direction:
+            continue
+        if int(byte):
+            first = first if buf else int(cycle)
+            buf.append(int(byte))
+            continue
+        if buf:
+            try:
+                out.append((first, int(cycle), m.decode_payload(decode_frame(bytes(buf))).message))
+            except (FrameError, m.MessageError):
+                pass
+        buf.clear()
+    return out
+
+
+def simavr_simulated_round_trips(log: Path, f_cpu_hz: float = 16e6) -> dict:
+    """Request's first byte into the AVR -> reply's last byte out of it, in simulated µs."""
+    rx, tx = uart_log_frames(log, "rx"), uart_log_frames(log, "tx")
+    ping_at = {msg.token: first for first, _, msg in rx if isinstance(msg, m.Ping)}
+    pulse_at = {msg.frame_id: first for first, _, msg in rx if isinstance(msg, m.Pulse)}
+    ping_rtt = [(last - ping_at[msg.token]) for _, last, msg in tx if isinstance(msg, m.Pong) and msg.token in ping_at]
+    ack_rtt = [(last - pulse_at[msg.frame_id]) for _, last, msg in tx
+               if isinstance(msg, m.Ack) and msg.frame_id in pulse_at]
+    to_ns = 1e9 / f_cpu_hz
+    return {"ping_rtt_us": _stats_us([c * to_ns for c in ping_rtt]),
+            "pulse_ack_us": _stats_us([c * to_ns for c in ack_rtt])}
+
+
+def _simavr_target(pings: int, pulses: int) -> dict:
+    """The AVR ELF in simavr: host wall-clock figures, plus the same round trips in simulated time."""
+    from firmware_bridge.cli_device import firmware_binary
+    from vpigeon.errors import DeviceError
+
+    try:
+        binary = firmware_binary("simavr")
+    except DeviceError as exc:
+        return {"skipped": str(exc)}
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "uart.csv"
+        proc = subprocess.Popen([str(binary), "--uart-log", str(log)], stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+        try:
+            path = proc.stdout.readline().strip()
+            res = {"url": path, **measure_link(path, pings, pulses)}
+        finally:
+            proc.terminate()
+            proc.wait(5)
+        res["simulated"] = simavr_simulated_round_trips(log)
+    return res
+
+
 def run(pings: int, pulses: int, calls: int) -> dict:
     out: dict = {"targets": {}}
     out["targets"]["fw-host-pty"] = _firmware_target("host", pings, pulses)
-    out["targets"]["fw-simavr-pty"] = _firmware_target("simavr", pings, pulses)
+    out["targets"]["fw-simavr-pty"] = _simavr_target(pings, pulses)
     with PtyDeviceServer("sim://") as server:
         out["targets"]["sim-pty"] = {"url": server.path, **measure_link(server.path, pings, pulses)}
     out["targets"]["sim"] = {"url": "sim://", **measure_link("sim://", pings, pulses)}
@@ -127,6 +189,13 @@ def _print_table(res: dict) -> None:
         for what in ("ping_rtt_us", "pulse_ack_us"):
             s = t[what]
             print(f"{name:14s} {what[:-3]:10s} {s['n']:5d} {s['p50']:9.1f} {s['p99']:9.1f} {s['max']:9.1f}")
+    sim = res["targets"].get("fw-simavr-pty", {}).get("simulated")
+    if sim:
+        for what in ("ping_rtt_us", "pulse_ack_us"):
+            s = sim[what]
+            if s["n"]:
+                print(f"{'simavr (sim)':14s} {what[:-3]:10s} {s['n']:5d} {s['p50']:9.1f} {s['p99']:9.1f} "
+                      f"{s['max']:9.1f}   (simulated time, AVR UART in -> out)")
     c = res["send_pulse_cpu_ns"]
     print(f"send_pulse CPU per call (thread_time, {c['calls']} calls): connected {c['connected'] / 1e3:.2f} us, "
           f"no device (drop-oldest) {c['no_device_dropping'] / 1e3:.2f} us")
