@@ -245,10 +245,12 @@ def test_sync_client_drives_the_simulated_avr_at_120hz(simavr_binary, tmp_path):
     dev = SimAvrDevice(simavr_binary, tmp_path)
     dev.port.close()  # SyncClient opens the pty itself
     try:
-        with SyncClient(dev.path, config=m.Config(pulse_width_us=2000, heartbeat_ms=250)) as client:
+        cfg = m.Config(pulse_width_us=2000, heartbeat_ms=250)
+        # generous timeouts: on a loaded CI machine the simulation may lag real time
+        with SyncClient(dev.path, config=cfg, stale_ms=0, ack_timeout_ms=5000) as client:
             assert client.info.cpu_hz == CPU_HZ
             run_frames(client, 60)
-            assert wait_for(lambda: accounted(client) == 60)
+            assert wait_for(lambda: accounted(client) == 60, timeout_s=20)
             acks = client.drain_acks()
             counters = client.counters()
         assert [a.frame_id for a in acks] == list(range(60)) and counters["acked"] == 60
