@@ -77,14 +77,19 @@ class PigeonColours:
     claw: tuple = (0.15, 0.13, 0.13)
 
 
-def _wing_colour(c: PigeonColours, side: float):
-    """Wing pattern by body-frame x: two dark bars across the coverts, dark primaries."""
+def _wing_colour(c: PigeonColours, centre, rotation: np.ndarray):
+    """Wing pattern in the wing's own frame: two dark bars across the coverts, dark primaries.
+
+    The bars follow the ellipsoid's rings (constant wing-local x), so they are
+    clean stripes at any tessellation.
+    """
     def paint(p, n):
-        x = p[:, 0]
+        local = (p - np.asarray(centre, float)) @ rotation      # undo rotate-then-move
+        u = local[:, 0]
         rgb = np.tile(np.asarray(c.wing, float), (len(p), 1))
-        for lo, hi in ((-26.0, -16.0), (-47.0, -37.0)):
-            rgb[(x > lo) & (x < hi) & (p[:, 2] > -14.0)] = c.wing_bar
-        rgb[x < -80.0] = c.primaries
+        for lo, hi in ((10.0, 19.0), (-10.0, -1.0)):
+            rgb[(u > lo) & (u < hi) & (local[:, 2] > -20.0)] = c.wing_bar
+        rgb[local[:, 0] < -42.0] = c.primaries
         return rgb
     return paint
 
@@ -130,8 +135,9 @@ def _torso(d: PigeonDimensions, c: PigeonColours) -> list[Mesh]:
     ]
     for side in (1.0, -1.0):
         wing_rot = rot_z(side * 6.0) @ rot_y(-8.0) @ rot_x(side * -12.0)
-        parts.append(ellipsoid((-38, side * 32, 6), (86, 13, 31), _wing_colour(c, side),
-                               bone=BODY_BONE, rotation=wing_rot, n_lat=56))
+        centre = (-38.0, side * 32.0, 6.0)
+        parts.append(ellipsoid(centre, (86, 13, 31), _wing_colour(c, centre, wing_rot),
+                               bone=BODY_BONE, rotation=wing_rot, n_lat=64, n_lon=32))
     return parts
 
 
