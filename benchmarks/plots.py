@@ -24,7 +24,7 @@ def plot_runs(runs: dict[str, dict], period_ns: int, threshold_ns: int, title: s
         shown = ~run["dropped"]
         work_ms = run["work_ns"][shown] / 1e6
         late_ms = (run["started_ns"] - run["scheduled_ns"]) / 1e6
-        t_s = (run["scheduled_ns"] - run["scheduled_ns"][0]) / 1e9
+        t_s = (run["started_ns"] - run["scheduled_ns"][0]) / 1e9  # wall time (the naive loop drifts)
         axes[0, 0].hist(work_ms, bins=200, histtype="step", log=True, label=name)
         axes[0, 1].hist(_clip_log(late_ms), bins=np.logspace(-4, 4, 161), histtype="step", log=True, label=name)
         axes[1, 0].plot(t_s[shown], work_ms, ".", ms=1, label=name)

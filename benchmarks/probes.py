@@ -14,7 +14,9 @@ probes add them without touching the loop:
   ``commit()``: filling the record) and the loop thread's CPU time since the
   previous slot (``time.thread_time_ns``, spin-wait included);
 - :class:`MemorySampler` reads the process RSS from ``/proc/self/statm``
-  twice a second on its own thread.
+  twice a second on its own thread; optionally (``--tracemalloc``: it slows
+  every allocation, so it is off by default) it snapshots ``tracemalloc``
+  after the warm-up and at the end and reports the lines that grew.
 
 All per-slot arrays are allocated at start-up; the probes add two clock reads
 and three array stores per slot.
@@ -25,6 +27,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+import tracemalloc
 
 import numpy as np
 
@@ -133,7 +136,10 @@ class MemorySampler:
         Sample times (monotonic ns) and RSS; ``n`` samples are valid.
     """
 
-    def __init__(self, max_samples: int, interval_s: float = 0.5):
+    def __init__(self, max_samples: int, interval_s: float = 0.5, trace_after_s: float | None = None):
+        self.trace_after_s = trace_after_s
+        self._warm_snapshot = None
+        self._warm_traced = 0
         self.t_ns = np.zeros(max_samples, np.int64)
         self.rss_bytes = np.zeros(max_samples, np.int64)
         self.n = 0
@@ -143,6 +149,9 @@ class MemorySampler:
         self._thread = threading.Thread(target=self._run, name="bench-rss", daemon=True)
 
     def start(self) -> "MemorySampler":
+        """Start sampling (and ``tracemalloc``, when ``trace_after_s`` is set)."""
+        if self.trace_after_s is not None:
+            tracemalloc.start()
         self.sample()
         self._thread.start()
         return self
@@ -156,6 +165,23 @@ class MemorySampler:
     def _run(self) -> None:
         while not self._stop.wait(self.interval_s):
             self.sample()
+            if (self.trace_after_s is not None and self._warm_snapshot is None
+                    and self.t_ns[self.n - 1] - self.t_ns[0] >= self.trace_after_s * 1e9):
+                self._warm_traced = tracemalloc.get_traced_memory()[0]
+                self._warm_snapshot = tracemalloc.take_snapshot()
+
+    def traced_growth(self, top: int = 5) -> dict | None:
+        """tracemalloc: traced bytes after warm-up vs now, and the lines that grew most (after :meth:`stop`)."""
+        if self.trace_after_s is None or self._warm_snapshot is None:
+            return None
+        end = tracemalloc.take_snapshot()
+        now = tracemalloc.get_traced_memory()[0]
+        tracemalloc.stop()
+        diff = end.compare_to(self._warm_snapshot, "lineno")[:top]
+        return {"traced_after_warmup_bytes": int(self._warm_traced), "traced_end_bytes": int(now),
+                "growth_bytes": int(now - self._warm_traced),
+                "top": [{"where": str(d.traceback[0]), "size_diff_bytes": int(d.size_diff),
+                         "count_diff": int(d.count_diff)} for d in diff]}
 
     def stop(self) -> tuple[np.ndarray, np.ndarray]:
         """Stop, take a last sample; returns ``(t_ns (n,), rss_bytes (n,))``."""

@@ -78,8 +78,8 @@ def summarize(run: dict, period_ns: int) -> dict:
         "dropped": {"loop_skipped": int((~shown).sum()),
                     "grid_slots_without_new_frame": grid_slots_without_new_frame(
                         run["scheduled_ns"], run["presented_ns"], period_ns)},
-        "memory": memory_figures(run["rss_t_ns"], run["rss_bytes"], run["warmup_s"],
-                                 totals["peak_rss_bytes"]),
+        "memory": {**memory_figures(run["rss_t_ns"], run["rss_bytes"], run["warmup_s"],
+                                    totals["peak_rss_bytes"]), "tracemalloc": totals.get("tracemalloc")},
         "totals": totals,
     }
 

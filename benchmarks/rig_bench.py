@@ -52,6 +52,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--json", help="write every figure to this JSON file (the PNG goes next to it)")
     p.add_argument("--out", help="folder for the session logs (default: a temporary folder)")
     p.add_argument("--samples", type=int, default=0, help="MSAA samples of both render targets (default 0)")
+    p.add_argument("--tracemalloc", action="store_true",
+                   help="also trace allocations of the rig run (slows it; growth after warm-up by line)")
     p.add_argument("--trial", help="playback trial (.npz); default: `vpigeon synth` into the work folder")
     return p
 
@@ -111,7 +113,8 @@ def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
             if prio and permitted is not True:
                 info[f"{name}_skipped"] = f"SCHED_FIFO not permitted ({permitted})"
                 continue
-            spec = RunSpec(args.seconds, size, args.mode, trial, url, prio, samples=args.samples)
+            spec = RunSpec(args.seconds, size, args.mode, trial, url, prio, samples=args.samples,
+                           trace_memory=args.tracemalloc)
             runs[name] = run_rig(spec, work_dir / name, warmup_s)
         info["gl"] = next(iter(runs.values()))["totals"]["render"] if runs else None
     if naive_s > 0:

@@ -49,6 +49,8 @@ class RunSpec:
     rate_hz : float
     samples : int
         MSAA samples of the render target.
+    trace_memory : bool
+        Also trace allocations with ``tracemalloc`` (slower; growth after warm-up by line).
     """
 
     seconds: float
@@ -59,6 +61,7 @@ class RunSpec:
     fifo_priority: int = 0
     rate_hz: float = 120.0
     samples: int = 0
+    trace_memory: bool = False
 
 
 def rig_table(spec: RunSpec, work_dir: Path) -> dict:
@@ -106,7 +109,8 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
         loop = RigLoop(clock, target, device, factory, factory.factory.resolve_mode)
         loop.submit("start", {"mode": spec.mode, "seed": 7, "seconds": spec.seconds,
                               "trial": str(spec.trial) if spec.trial else None})
-        sampler = MemorySampler(int(spec.seconds * 2) + 64).start()
+        sampler = MemorySampler(int(spec.seconds * 2) + 64,
+                                trace_after_s=warmup_s if spec.trace_memory else None).start()
         rt = enter_realtime(spec.fifo_priority, freeze_gc=True)
         cpu0, wall0 = os.times(), time.monotonic_ns()
         try:
@@ -115,6 +119,7 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
             cpu1, wall1 = os.times(), time.monotonic_ns()
             leave_realtime(rt)
         rss_t, rss = sampler.stop()
+        traced = sampler.traced_growth()
         gl = _gl_info(target)
     finally:
         for part in reversed(parts):
@@ -122,7 +127,7 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
     totals = {"process_cpu_s": (cpu1.user + cpu1.system) - (cpu0.user + cpu0.system),
               "wall_s": (wall1 - wall0) / 1e9, "peak_rss_bytes": peak_rss_bytes(),
               "realtime": rt.as_dict(), "loop_dropped": loop.last_session.get("dropped"),
-              "session_log": str(factory.log_path), "render": gl}
+              "session_log": str(factory.log_path), "render": gl, "tracemalloc": traced}
     return collect(factory.log_path, factory.ring, rss_t, rss, totals, warmup_s, n_slots)
 
 
