@@ -89,19 +89,32 @@ def test_mp4_and_png_from_a_container(container, tmp_path):
     assert np.any(np.abs(image.astype(int) - image[0, 0].astype(int)) > 20)   # the bird is in view
 
 
-def test_preview_from_a_runtime_bundle(tmp_path):
+def _small_bundle(directory, container_path):
+    """Export a small random 2-layer CRBM normalised on the test walk (a real bundle)."""
     from model_export.export import export_model
-    from test_onnx_parity import random_model
+    from model_export.params import CRBMModel, init_params
 
-    bundle = tmp_path / "bundle"
-    export_model(random_model(seed=3, scale1=0.05), bundle, weights="float32")
+    frames = np.load(container_path)["frames"]
+    rng = np.random.default_rng(3)
+    layer1 = init_params(24, 16, 12, rng, scale=0.05)
+    layer2 = init_params(16, 20, 12, rng, visible="binary", scale=0.1)
+    model = CRBMModel(layer1, layer2, frames.mean(0), frames.std(0) + 1e-3,
+                      np.zeros((24, 24)), {"init_scale": 0.01})
+    export_model(model, directory, weights="float32")
+    return directory
+
+
+def test_preview_from_a_runtime_bundle(container, tmp_path):
+    from PIL import Image
+
+    bundle = _small_bundle(tmp_path / "bundle", container)
     out = tmp_path / "gen.gif"
     assert cli_preview.main(["preview", "--bundle", str(bundle), "--seconds", "0.25",
                              "--seed", "7", "--out", str(out), "--resolution", "64x48"]) == 0
-    from PIL import Image
-
     with Image.open(out) as gif:
-        assert gif.n_frames == 6
+        assert gif.n_frames == 6                      # 30 model frames at 120 fps, stride 5
+        frame = np.asarray(gif.convert("RGB"))
+    assert np.any(np.abs(frame.astype(int) - frame[0, 0].astype(int)) > 20)   # a bird in view
 
 
 @pytest.mark.parametrize("args, words", [
