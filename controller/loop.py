@@ -19,7 +19,9 @@ One display slot ``k`` of a running session (:meth:`RigLoop._run_slot`):
 2. render and present; the photodiode patch alternates every presented frame;
 3. ``device.send_pulse(k)`` (and the sim device's ``on_present`` hook);
 4. the record goes into the preallocated :class:`controller.records.FrameRing`;
-5. the watchdog heartbeat (sd_notify ``WATCHDOG=1`` when due).
+5. the next slot's model step is computed ahead (``prepare_generate``) while
+   the loop waits for the next deadline; then the watchdog heartbeat
+   (sd_notify ``WATCHDOG=1`` when due).
 
 Steady state allocates nothing that outlives a slot (tests/test_loop_alloc.py).
 """
@@ -250,6 +252,7 @@ class RigLoop:
         run.patch_on = not patch
         run.presented += 1
         run.k = k + 1
+        engine.prepare(k + 1)  # the next frame's model step, while waiting for its deadline
         if self.notifier is not None:
             self.notifier.watchdog(pulse)
 

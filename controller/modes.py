@@ -73,6 +73,7 @@ class ContentEngine:
         self.mode = MODE_CODES["blank"]
         self._trial: Trial | None = None
         self._trial_pos = 0
+        self._prepare = getattr(model, "prepare_generate", None)
 
     # -- modes -------------------------------------------------------------
     def set_mode(self, mode: str, seed: int = 0, trial: Trial | None = None) -> None:
@@ -114,6 +115,18 @@ class ContentEngine:
         else:
             self._interpolate(rem / self._ratio_den)
         return self.steps - 1
+
+    def prepare(self, k: int) -> None:
+        """Compute slot k's model frame ahead of time (generate mode), off the critical path.
+
+        Uses ``RuntimeModel.prepare_generate`` where the model has it; the
+        content is identical to computing it at the deadline.
+        """
+        if self.mode != 0 or self._prepare is None:
+            return
+        m, rem = self.model_time(k)
+        if self.steps <= m + (1 if rem else 0):
+            self._prepare()
 
     def _step(self) -> None:
         self._next_frame()

@@ -60,7 +60,8 @@ def render_preview(session: Path, out_png: Path, size_px=(640, 480)) -> Path:
     target = HeadlessTarget(size_px)
     try:
         look_at_mm = (float(pos[0, 0]), float(pos[0, 1]), float(np.clip(pos[0, 2], 50.0, 300.0)))
-        view, proj = orbit_camera(look_at_mm, 650.0, -70.0, 12.0, size_px)
+        heading_deg = float(np.degrees(np.arctan2(rot[0, 1, 0], rot[0, 0, 0])))
+        view, proj = orbit_camera(look_at_mm, 650.0, heading_deg - 70.0, 12.0, size_px)  # left flank
         target.set_camera(np.asarray(view, np.float32), np.asarray(proj, np.float32))
         target.draw(pos, rot, False)
         target.present()

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from controller.config import DEFAULT_BUNDLE
 from controller.control import request
 from conftest import require
 
@@ -35,9 +34,11 @@ def require_egl() -> None:
 
 @pytest.fixture(scope="session")
 def rig_bundle(tmp_path_factory) -> Path:
-    """The bundled default model if present, else a small exported random CRBM (real ONNX bundle)."""
-    if (DEFAULT_BUNDLE / "bundle.json").is_file():
-        return DEFAULT_BUNDLE
+    """A small 2-layer CRBM (16/20 hidden) exported by the real exporter, for the RuntimeModel.
+
+    Small so that the timing-sensitive daemon tests hold on a loaded 2-core CI
+    machine; the bundled paper-size default is tested in test_daemon_default_bundle.py.
+    """
     from model_export.export import export_model
     from test_onnx_parity import random_model
     out = tmp_path_factory.mktemp("bundle") / "b"

@@ -116,9 +116,9 @@ def test_injected_stall_is_the_right_dropped_frames(daemon_session):
     assert rows["pulse_ns"][s] - rows["started_ns"][s] >= STALL_MS * 1e6
     batches = _drop_batches(rows, s + 1)
     assert batches, "the stall dropped nothing"
-    # the first batch is decided when the stalled frame has finished ...
+    # the first batch is decided when the stalled frame has finished (and the next step was prepared) ...
     detect = int(rows["started_ns"][batches[0][0]])
-    assert 0 <= detect - rows["pulse_ns"][s] < 2_000_000
+    assert 0 <= detect - rows["pulse_ns"][s] < 20_000_000
     # ... and holds exactly the slots missed at that instant (none more, none less)
     assert batches[0] == list(range(s + 1, sched.first_playable(s + 1, detect)))
     missed_at_finish = [j for j in range(s + 1, s + 200) if sched.is_missed(j, int(rows["pulse_ns"][s]))]

@@ -4,33 +4,42 @@ import gc
 import tracemalloc
 
 from controller.clock import FakeClock
+from test_daemon_helpers import rig_bundle  # noqa: F401
 from test_loop_helpers import make_rig
 
 
-def _growth_bytes(loop, clock, warm_slots=300, measured_slots=1200):
-    """Net traced-memory growth over ``measured_slots`` slots after ``warm_slots`` warm-up."""
-    loop.submit("start", {"seed": 1})
-    loop._apply_commands()
+def _growth_bytes(loop, clock, warm_slots=300, measured_slots=1200, windows=3):
+    """Net traced-memory growth over the last of ``windows`` windows of ``measured_slots`` slots.
+
+    The first windows absorb one-off warm-up (caches and free lists of numpy,
+    onnxruntime, moderngl); a per-frame allocation that is kept would grow
+    every window by ``measured_slots`` times its size.
+    """
+    if loop.run_ is None:
+        loop.submit("start", {"seed": 1})
+        loop._apply_commands()
     run = loop.run_
     for _ in range(warm_slots):
         loop._run_slot(run)
     gc.collect()
     gc.disable()
+    growth = []
     try:
         tracemalloc.start()
-        before = tracemalloc.get_traced_memory()[0]
-        for _ in range(measured_slots):
-            loop._run_slot(run)
-        after = tracemalloc.get_traced_memory()[0]
+        for _ in range(windows):
+            before = tracemalloc.get_traced_memory()[0]
+            for _ in range(measured_slots):
+                loop._run_slot(run)
+            growth.append(tracemalloc.get_traced_memory()[0] - before)
         tracemalloc.stop()
     finally:
         gc.enable()
-    return after - before, run
+    return growth[-1], run
 
 
 def test_loop_slot_allocates_nothing_in_steady_state():
     loop, runs, target, device, clock = make_rig(clock=FakeClock())
-    growth, run = _growth_bytes(loop, clock)
+    growth, run = _growth_bytes(loop, clock, windows=1)
     assert run.k == 1500
     # 1200 frames: any per-frame leak of even one small object (>= 16 B) would exceed this
     assert growth < 4096, growth
@@ -46,6 +55,25 @@ def test_loop_with_drops_and_interpolation_allocates_nothing():
     for _ in range(300):
         loop._run_slot(run)
     run.stall_at = 900  # measured window: 5 more drops (50 ms = 6 T; slot +6 is on time)
-    growth, run = _growth_bytes(loop, clock, warm_slots=0)
+    growth, run = _growth_bytes(loop, clock, warm_slots=0, windows=1)
     assert run.dropped == 10
     assert growth < 4096, growth
+
+
+def test_loop_on_the_real_model_and_headless_target_allocates_nothing(rig_bundle):
+    """RuntimeModel (ONNX, with prepare-ahead) + HeadlessTarget (EGL): no growth over 600 slots."""
+    from controller.render.headless import HeadlessTarget
+    from controller.render.scene import RenderSettings
+    from controller.runtime_model import RuntimeModel
+    from test_daemon_helpers import require_egl
+    require_egl()
+    clock = FakeClock()
+    loop, runs, _, device, clock = make_rig(model=RuntimeModel.load(rig_bundle), clock=clock)
+    target = HeadlessTarget((64, 48), RenderSettings(samples=0), clock=clock)
+    loop.target = target
+    try:
+        growth, run = _growth_bytes(loop, clock, warm_slots=200, measured_slots=300, windows=3)
+    finally:
+        target.close()
+    assert run.k == 1100 and device.count == 1100
+    assert growth < 1024, growth  # a 16-byte per-frame leak would show as 4.8 kB
