@@ -121,3 +121,13 @@ def test_unknown_monitor_name_lists_the_available_ones(xvfb_display):
             print(exc)
     """)
     assert "monitor 'no-such-monitor' not found; available: 0: " in out
+
+
+def test_no_display_is_a_clear_render_error():
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    proc = subprocess.run([sys.executable, "-m", "vpigeon.cli", "preview", "--list-monitors"],
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "error: glfw could not initialise" in proc.stderr
+    assert "hint: run on the rig's X session" in proc.stderr
+    assert "Traceback" not in proc.stderr

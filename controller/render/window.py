@@ -25,6 +25,7 @@ or by name (exact, else a unique case-insensitive substring).
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import moderngl
@@ -56,10 +57,20 @@ def _glfw():
     except Exception as exc:  # ImportError or the shared library failing to load
         raise RenderError(f"the glfw package is unusable: {exc}",
                           hint="pip install 'glfw>=2.7' into the rig's venv") from exc
-    if not glfw.init():
-        raise RenderError("glfw could not initialise (no display server reachable)",
+    ok, errors = _quiet(glfw.init)
+    if not ok:
+        raise RenderError(f"glfw could not initialise (no display server reachable){errors}",
                           hint=_NO_DISPLAY_HINT)
     return glfw
+
+
+def _quiet(call, *args):
+    """Run a glfw call, turning glfw's error warnings into text: (result, ": msg; ..." or "")."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = call(*args)
+    messages = [str(w.message) for w in caught]
+    return result, (": " + "; ".join(messages)) if messages else ""
 
 
 def _monitor_info(glfw, index: int, monitor) -> MonitorInfo:
@@ -145,10 +156,10 @@ class WindowTarget:
                             (glfw.AUTO_ICONIFY, False),
                             (glfw.DECORATED, False)):
             glfw.window_hint(hint, value)
-        window = glfw.create_window(info.size_px[0], info.size_px[1], "vpigeon",
-                                    handle if fullscreen else None, None)
+        window, errors = _quiet(glfw.create_window, info.size_px[0], info.size_px[1], "vpigeon",
+                                handle if fullscreen else None, None)
         if not window:
-            raise RenderError(f"cannot open an OpenGL 3.3 window on monitor {info.name!r}",
+            raise RenderError(f"cannot open an OpenGL 3.3 window on monitor {info.name!r}{errors}",
                               hint="check the GPU driver supports OpenGL 3.3 core on this display")
         if not fullscreen:
             glfw.set_window_pos(window, *info.position_px)
