@@ -4,7 +4,11 @@ A *run* is the dict of :func:`benchmarks.rig_loop.collect` (per-slot arrays);
 :func:`summarize` turns it into JSON-ready figures:
 
 - ``stages``: per stage (model, post_process, render, present, sync_enqueue,
-  log_enqueue), percentiles over the presented frames;
+  log_enqueue), percentiles over the presented frames; ``render_and_present``
+  is their sum for render + present (the rig's ``render`` only issues the GL
+  commands and its ``present`` waits for them, ``glFinish``; the naive loop's
+  ``render`` is draw + ``glFinish`` and its ``present`` the readback, so only
+  the sum compares like with like);
 - ``lateness``: wake - deadline over every slot;
 - ``frame_work``: started -> record committed (presented frames);
 - ``cpu_per_frame``: loop-thread CPU time per slot, and the process mean;
@@ -19,7 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-STAGES = ("model", "post_process", "render", "present", "sync_enqueue", "log_enqueue")
+STAGES = ("model", "post_process", "render", "present", "sync_enqueue", "log_enqueue",
+          "render_and_present")
 STATS = ("median_us", "p99_us", "p99_9_us", "max_us")
 #: targets of issue 9
 LATENESS_P99_9_TARGET_US = 100.0
@@ -68,9 +73,10 @@ def summarize(run: dict, period_ns: int) -> dict:
     shown = ~run["dropped"]
     n = len(run["scheduled_ns"])
     totals = run["totals"]
+    stages = {**run["stages"], "render_and_present": run["stages"]["render"] + run["stages"]["present"]}
     return {
         "frames": int(n), "presented": int(shown.sum()),
-        "stages": {s: percentiles_us(run["stages"][s][shown]) for s in STAGES},
+        "stages": {s: percentiles_us(stages[s][shown]) for s in STAGES},
         "lateness": percentiles_us(run["started_ns"] - run["scheduled_ns"]),
         "frame_work": percentiles_us(run["work_ns"][shown]),
         "cpu_per_frame": {**percentiles_us(run["cpu_ns"]),
