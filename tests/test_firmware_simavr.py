@@ -264,3 +264,18 @@ def test_sync_client_drives_the_simulated_avr_at_120hz(simavr_binary, tmp_path):
     finally:
         dev.proc.terminate()
         dev.proc.wait(10)
+
+
+def test_barcode_encodes_the_pulse_count(device):
+    device.hello()
+    _configure(device, pulse_width_us=500, barcode_interval_s=1, barcode_bit_ms=2)
+    for i in range(5):  # 5 = 0b101
+        device.send(m.Pulse(i, 0))
+        device.wait_for(m.Ack, count=i + 1)
+    device.poll(1.3)  # the barcode starts 1 s after CONFIG
+    edges = device.edges()[10:]  # after the 5 pulses
+    bit = 2000 * CYCLES_PER_US
+    t0 = edges[0][0]
+    # start bit (2 bits), gap, bit 0 = 1, bit 1 = 0, bit 2 = 1, then zeros
+    assert [level for _, level in edges] == [1, 0, 1, 0, 1, 0], [((c - t0) / bit, l) for c, l in edges]
+    assert [(c - t0) / bit for c, _ in edges] == pytest.approx([0, 2, 3, 4, 5, 6], abs=1e-4)

@@ -23,7 +23,7 @@ AVR_MCU  := atmega328p
 AVR_FCPU := 16000000UL
 AVR_CFLAGS := -mmcu=$(AVR_MCU) -DF_CPU=$(AVR_FCPU) -O2 -std=c99 -Wall -Wextra -Werror \
               -ffunction-sections -fdata-sections -Wl,--gc-sections
-AVR_SRC  := $(CORE) src/avr/hal_avr.c src/avr/main.c
+AVR_SRC  := $(CORE) src/avr/hal_avr.c src/avr/uart_avr.c src/avr/main.c
 AVR_ELF  := $(BUILD)/avr/vpigeon-fw.elf
 
 SIMAVR_CFLAGS := $(shell pkg-config --cflags simavr 2>/dev/null || echo -I/usr/include/simavr)

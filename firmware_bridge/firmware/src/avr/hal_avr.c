@@ -1,7 +1,7 @@
 /* hal_avr.c - hal.h for the ATmega328P at 16 MHz.
  *
  * Pin map: PB1 = OC1A sync output (Arduino D9), PB0 = ICP1 photodiode input
- * (Arduino D8), PD0/PD1 = UART RX/TX at 500 kbaud (U2X, UBRR 3, 0 % error).
+ * (Arduino D8), PD0/PD1 = UART RX/TX at 500 kbaud (uart_avr.c).
  *
  * Timebase: Timer1 in normal mode, prescaler 8: one tick = 0.5 us; the
  * overflow interrupt (every 32.768 ms) extends it to 32-bit microseconds.
@@ -29,14 +29,11 @@
 
 #include "../hal.h"
 #include "hal_avr.h"
+#include "timebase.h"
 
-#define UART_BAUD 500000UL
 #define DEFAULT_DEVICE_ID 0x56504731UL /* "VPG1" */
 #define COM_CLEAR (_BV(COM1A1))
 #define COM_SET (_BV(COM1A1) | _BV(COM1A0))
-#define RX_RING 128u
-#define TX_RING 256u
-#define DELIM_RING 8u
 #define PD_RING 8u
 /* An edge pushed to an idle output needs this many ticks (8 us) to reach the timer. */
 #define MIN_LEAD_TICKS 16u
@@ -57,8 +54,8 @@ typedef struct avr_pd {
     uint32_t count;
 } avr_pd_t;
 
-static volatile uint32_t g_ovf;
-static volatile uint8_t g_wake;
+volatile uint32_t g_ovf;
+volatile uint8_t g_wake;
 
 static avr_edge_t g_fifo[HAL_OUT_DEPTH];
 static volatile uint8_t g_fifo_head, g_fifo_tail;
@@ -69,31 +66,10 @@ static uint32_t g_last_tick;  /* tick of the last pushed edge */
 static uint8_t g_last_level;  /* physical level after the last pushed edge */
 static uint8_t g_active_low;
 
-static volatile uint8_t g_rx[RX_RING];
-static volatile uint8_t g_rx_head, g_rx_tail, g_rx_overrun;
-static volatile uint32_t g_delim_t[DELIM_RING];
-static volatile uint8_t g_delims; /* delimiters stored by the ISR */
-static uint8_t g_delims_read;
-static volatile uint8_t g_tx[TX_RING];
-static volatile uint8_t g_tx_head, g_tx_tail;
 
 static volatile avr_pd_t g_pd[PD_RING];
 static volatile uint8_t g_pd_head, g_pd_tail;
 static volatile uint32_t g_pd_count;
-
-/* Ticks (mod 2^32) and microseconds (mod 2^32) now; interrupts disabled. */
-static inline __attribute__((always_inline)) uint32_t ovf_at(uint16_t tcnt)
-{
-    uint32_t o = g_ovf;
-    if ((TIFR1 & _BV(TOV1)) && tcnt < 0x8000u)
-        o++; /* overflow happened but its interrupt has not run yet */
-    return o;
-}
-
-static inline __attribute__((always_inline)) uint32_t us_of(uint32_t ovf, uint16_t tcnt)
-{
-    return (ovf << 15) | (tcnt >> 1);
-}
 
 static inline __attribute__((always_inline)) uint32_t ticks_now_locked(void)
 {
@@ -175,7 +151,8 @@ ISR(TIMER1_CAPT_vect)
         TCCR1B &= (uint8_t)~_BV(ICES1); /* high now: wait for the falling edge */
     else
         TCCR1B |= _BV(ICES1);
-    TIFR1 = _BV(ICF1); /* changing ICES1 may set ICF1 */
+    if (TIFR1 & _BV(ICF1))
+        TIFR1 = _BV(ICF1); /* changing ICES1 may set ICF1; write only then (see below) */
     uint32_t count = ++g_pd_count;
     uint8_t next = (uint8_t)((g_pd_head + 1u) & (PD_RING - 1u));
     if (next != g_pd_tail) {
@@ -188,38 +165,6 @@ ISR(TIMER1_CAPT_vect)
     g_wake = 1;
 }
 
-ISR(USART_RX_vect)
-{
-    uint8_t status = UCSR0A;
-    uint8_t b = UDR0;
-    if (status & (_BV(DOR0) | _BV(FE0)))
-        g_rx_overrun = 1;
-    uint8_t next = (uint8_t)((g_rx_head + 1u) & (RX_RING - 1u));
-    if (next == g_rx_tail) {
-        g_rx_overrun = 1;
-    } else {
-        g_rx[g_rx_head] = b;
-        g_rx_head = next;
-        if (b == 0) {
-            uint16_t t = TCNT1;
-            g_delim_t[g_delims & (DELIM_RING - 1u)] = us_of(ovf_at(t), t);
-            g_delims++;
-        }
-    }
-    g_wake = 1;
-}
-
-ISR(USART_UDRE_vect)
-{
-    uint8_t tail = g_tx_tail;
-    if (tail == g_tx_head) {
-        UCSR0B &= (uint8_t)~_BV(UDRIE0);
-        return;
-    }
-    UDR0 = g_tx[tail];
-    g_tx_tail = (uint8_t)(tail + 1u);
-}
-
 static void timer_init(void)
 {
     TCCR1A = 0;
@@ -230,14 +175,6 @@ static void timer_init(void)
     TIMSK1 = _BV(TOIE1) | _BV(ICIE1);
 }
 
-static void uart_init(void)
-{
-    UCSR0A = _BV(U2X0);
-    UBRR0 = (uint16_t)(F_CPU / (8UL * UART_BAUD) - 1UL);
-    UCSR0C = _BV(UCSZ01) | _BV(UCSZ00); /* 8N1 */
-    UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
-}
-
 void hal_avr_init(void)
 {
     MCUSR = 0;
@@ -245,7 +182,7 @@ void hal_avr_init(void)
     PORTB &= (uint8_t)~(_BV(PB1) | _BV(PB0)); /* sync idle low, no pull-up on ICP1 */
     DDRB |= _BV(PB1);
     timer_init();
-    uart_init();
+    hal_avr_uart_init();
     set_sleep_mode(SLEEP_MODE_IDLE);
     wdt_enable(WDTO_250MS);
 }
@@ -296,7 +233,9 @@ uint32_t hal_out_push(uint32_t t_us, uint8_t active)
     uint8_t level = (uint8_t)((active ? 1u : 0u) ^ g_active_low);
     uint32_t target = t_us << 1;
     avr_edge_t e;
-    e.com = level ? COM_SET : COM_CLEAR;
+    /* An edge to the level the pin already has (a barcode's end marker)
+     * leaves OC1A disconnected: the match is only counted. */
+    e.com = level == g_last_level ? 0u : (level ? COM_SET : COM_CLEAR);
     e.level = level;
     e.ocr = (uint16_t)target;
     e.skip = (uint8_t)((target - g_last_tick - 1u) >> 16); /* if the output is busy */
@@ -319,7 +258,10 @@ uint32_t hal_out_push(uint32_t t_us, uint8_t active)
         e.skip = (uint8_t)((target - now - 1u) >> 16);
         e.near = 0;
         edge_load(&e);
-        TIFR1 = _BV(OCF1A);
+        /* Drop a stale match flag. Written only when set: simavr 1.6 can lose
+         * another pending timer interrupt on a TIFR1 write. */
+        if (TIFR1 & _BV(OCF1A))
+            TIFR1 = _BV(OCF1A);
         TIMSK1 |= _BV(OCIE1A);
         g_armed = 1;
     }
@@ -354,7 +296,8 @@ uint32_t hal_out_safe(uint8_t active_low)
     TCCR1C = _BV(FOC1A);
     pin_mirror(g_active_low);
     TCCR1A = 0;
-    TIFR1 = _BV(OCF1A);
+    if (TIFR1 & _BV(OCF1A))
+        TIFR1 = _BV(OCF1A);
     uint32_t d = g_done;
     SREG = s;
     return d;
@@ -374,56 +317,6 @@ uint8_t hal_pd_pop(uint8_t *rising, uint32_t *t_us, uint32_t *count)
     }
     SREG = s;
     return got;
-}
-
-uint8_t hal_rx_pop(uint8_t *byte, uint32_t *t_us)
-{
-    uint8_t s = SREG;
-    cli();
-    uint8_t got = g_rx_tail != g_rx_head;
-    if (got) {
-        uint8_t b = g_rx[g_rx_tail];
-        g_rx_tail = (uint8_t)((g_rx_tail + 1u) & (RX_RING - 1u));
-        *byte = b;
-        if (b == 0) {
-            /* the ISR kept the last DELIM_RING delimiter times */
-            uint8_t behind = (uint8_t)(g_delims - g_delims_read);
-            if (behind <= DELIM_RING)
-                *t_us = g_delim_t[g_delims_read & (DELIM_RING - 1u)];
-            else
-                *t_us = us_of(ovf_at(TCNT1), TCNT1);
-            g_delims_read++;
-        } else {
-            *t_us = 0; /* only delimiters carry a time (hal.h) */
-        }
-    }
-    SREG = s;
-    return got;
-}
-
-uint8_t hal_rx_overrun(void)
-{
-    uint8_t s = SREG;
-    cli();
-    uint8_t o = g_rx_overrun;
-    g_rx_overrun = 0;
-    SREG = s;
-    return o;
-}
-
-uint8_t hal_tx_write(const uint8_t *bytes, uint8_t n)
-{
-    /* Single producer (main loop), single consumer (UDRE interrupt): no
-     * interrupt lock, so the copy never delays the timer interrupts. */
-    uint8_t head = g_tx_head;
-    uint8_t used = (uint8_t)(head - g_tx_tail);
-    if ((uint16_t)used + n > TX_RING - 1u)
-        return 0;
-    for (uint8_t i = 0; i < n; i++)
-        g_tx[(uint8_t)(head + i)] = bytes[i];
-    g_tx_head = (uint8_t)(head + n);
-    UCSR0B |= _BV(UDRIE0); /* the interrupt only ever clears it when the ring is empty */
-    return 1;
 }
 
 uint32_t hal_device_id(void)
