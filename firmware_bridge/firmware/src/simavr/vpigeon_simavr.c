@@ -269,15 +269,17 @@ static int parse_args(int argc, char **argv, char *elf, size_t elf_len)
             snprintf(elf, elf_len, "%s", v);
         else if (!strcmp(a, "--speed"))
             H.speed = atof(v);
-        else if (!strcmp(a, "--edges") && !(H.edges = open_out(v)))
-            return -1;
-        else if (!strcmp(a, "--uart-log") && !(H.uart_log = open_out(v)))
-            return -1;
+        else if (!strcmp(a, "--edges"))
+            H.edges = open_out(v);
+        else if (!strcmp(a, "--uart-log"))
+            H.uart_log = open_out(v);
         else if (!strcmp(a, "--photodiode-latency-us"))
             H.pd_latency_us = (int32_t)strtol(v, 0, 0);
         else if (!strcmp(a, "--max-seconds"))
             H.max_cycles = (uint64_t)(atof(v) * 16e6);
-        else if (strcmp(a, "--edges") && strcmp(a, "--uart-log"))
+        else
+            return -1;
+        if ((!strcmp(a, "--edges") && !H.edges) || (!strcmp(a, "--uart-log") && !H.uart_log))
             return -1;
     }
     return 0;
