@@ -26,7 +26,7 @@ def format_summary(s: dict) -> str:
     lines = [f"session {s['session']}",
              f"  frames {s['frames']} ({s['duration_s']:.2f} s at {s['display_hz']} Hz), "
              f"presented {s['presented']}, dropped {s['dropped']} "
-             f"(longest run {s['longest_drop_run']})",
+             f"(longest run {s['longest_drop_run']}), shown late {s['late']}",
              _fmt_stats("lateness (start)", s["lateness"]),
              *[_fmt_stats(f"stage {k}", v) for k, v in s["stages"].items()],
              _fmt_stats("present interval", s["present_interval"])]

@@ -12,8 +12,9 @@ One display slot ``k`` of a running session (:meth:`RigLoop._run_slot`):
    slot missed at that same instant are dropped as one batch (one decision
    from one timestamp, logged as their ``started_ns``): their content is
    computed and logged with ``dropped = 1``, nothing is drawn, presented or
-   pulsed (skip policy, :mod:`controller.schedule`). If computing the batch
-   takes longer than the threshold, the next check drops a second batch;
+   pulsed (skip policy, :mod:`controller.schedule`). The slot right after a
+   batch is always shown, late if computing the batch took long, so a model
+   that cannot catch up cannot freeze the display in a spiral of drops;
 1. wait for the deadline ``t0 + k T``; then the model step(s) for the current
    mode and the world pose (:class:`controller.modes.ContentEngine`);
 2. render and present; the photodiode patch alternates every presented frame;
@@ -81,6 +82,7 @@ class SessionRun:
     stall_ns: int = 0
     info: dict = dataclasses.field(default_factory=dict)
     lead_slots: int = 3  # slot 0 is due this many periods after the session is ready
+    after_drop: bool = False  # the next slot follows a drop batch: show it even if late
 
     def begin(self, now_ns: int) -> None:
         """Anchor the schedule: slot 0 at ``now_ns`` + ``lead_slots`` periods (once, never again)."""
@@ -218,11 +220,14 @@ class RigLoop:
         k, clock = run.k, self.clock
         scheduled = run.schedule.deadline_ns(k)
         now = clock.now_ns()
-        if run.schedule.is_missed(k, now):
+        if run.after_drop:
+            run.after_drop = False  # the slot after a drop batch is shown even if late (no spiral)
+        elif run.schedule.is_missed(k, now):
             # one decision from one timestamp: every slot already missed now is dropped
             end = run.schedule.first_playable(k, now)
             for j in range(k, end if run.stop_at is None else min(end, run.stop_at)):
                 self._drop_slot(run, j, now)
+            run.after_drop = True
             return
         clock.sleep_until_ns(scheduled)
         started = clock.now_ns()

@@ -12,7 +12,10 @@ every later frame is exactly what it would have been without the drop (the
 bird does not fall behind in time, it jumps like a video player that drops
 frames) and replay stays bit-exact. The previous image stays on screen for
 the dropped slot (a window repeats the last swap by itself); the schedule
-is never re-anchored.
+is never re-anchored. All slots missed at the moment of the check are dropped
+in one batch; the slot right after a batch is shown even if computing the
+batch made it late (so drops cannot cascade into a frozen display); its
+lateness is logged and counted as ``late`` in the session summary.
 """
 
 from __future__ import annotations

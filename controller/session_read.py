@@ -90,6 +90,7 @@ def summarize(path) -> dict:
         "display_hz": meta.get("display_hz"), "frames": n, "presented": int(shown.sum()),
         "dropped": int(n - shown.sum()), "dropped_frames": f["frame_id"][~shown].tolist()[:1000],
         "longest_drop_run": _longest_run(~shown),
+        "late": int(((s["started_ns"] - s["scheduled_ns"]) > period_ns // 2).sum()),
         "duration_s": n * period_ns / 1e9,
         "lateness": _stats_us(s["started_ns"] - s["scheduled_ns"]),
         "stages": {"model": _stats_us(s["pose_ready_ns"] - s["started_ns"]),

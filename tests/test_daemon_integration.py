@@ -124,10 +124,8 @@ def test_injected_stall_is_the_right_dropped_frames(daemon_session):
     missed_at_finish = [j for j in range(s + 1, s + 200) if sched.is_missed(j, int(rows["pulse_ns"][s]))]
     assert abs(len(batches[0]) - len(missed_at_finish)) <= 1
     assert abs(len(batches[0]) - STALL_MS / 1000 * meta["display_hz"]) <= 2
-    # later batches (catch-up of the model steps took longer than T/2) are exact for their own instant
-    for b in batches[1:]:
-        t = int(rows["started_ns"][b[0]])
-        assert b == list(range(b[0], sched.first_playable(b[0], t)))
+    # the slot after the batch is shown (late if the catch-up took long): no cascade of drops
+    assert len(batches) == 1 and rows["dropped"][batches[0][-1] + 1] == 0
     d = rows["dropped"] == 1
     assert np.all(rows["presented_ns"][d] == -1) and np.all(rows["device_pulse_us"][d] == -1)
 

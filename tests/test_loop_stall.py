@@ -66,3 +66,29 @@ def test_photodiode_patch_alternates_per_presented_frame():
     patches = [p for kind, p in target.draws if kind == "pigeon"]
     assert all(a != b for a, b in zip(patches, patches[1:]))
     assert len(patches) == runs[0].presented
+
+
+def test_model_spikes_cost_bounded_drops_and_the_next_frame_is_shown():
+    from test_loop_helpers import WalkModel
+
+    class SpikyModel(WalkModel):
+        """Steps cost 0.3 periods of fake time; every 25th costs 6 periods."""
+
+        n = 0
+
+        def step_generate(self, out):
+            super().step_generate(out)
+            self.n += 1
+            clock.advance(int((6.0 if self.n % 25 == 0 else 0.3) * PERIOD_NS))
+
+    from controller.clock import FakeClock
+    clock = FakeClock()
+    run, device, _ = _run(seconds=2.0, model=SpikyModel(), clock=clock)
+    times, flags, _, _ = ring_rows(run)
+    dropped = flags[:, COL_DROPPED] == 1
+    assert len(times) == 240 and dropped.any()
+    starts = np.flatnonzero(dropped & ~np.r_[False, dropped[:-1]])
+    ends = np.flatnonzero(dropped & ~np.r_[dropped[1:], False])
+    assert np.all(ends - starts + 1 <= 7)  # a 6-period spike costs at most ~6 slots (+ catch-up)
+    assert not dropped[np.minimum(ends + 1, 239)].any()  # the slot after every batch is shown
+    assert (~dropped).sum() >= 0.7 * 240 and device.count == (~dropped).sum()
