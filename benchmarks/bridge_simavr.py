@@ -20,6 +20,7 @@ not (see ``benchmarks/bridge_pty.py`` for host wall-clock figures).
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import subprocess
 import tempfile
@@ -119,7 +120,11 @@ def analyse(uart_log: Path, edges_log: Path) -> dict:
     ping_pong = [pongs[tok][0] - f for f, tok in pings if tok in pongs]
     turnaround = [(p.t_tx_us - p.t_rx_us) * CYCLES_PER_US for _, p in pongs.values()]
     pulse_ack = [acks[fid] - f for f, _, fid in pulses if fid in acks]
-    pulse_edge = [r - f for (f, _, _), r in zip(pulses, rises)]
+    pulse_edge = []
+    for f, _, _ in pulses:  # the first leading edge after the PULSE's first byte
+        k = bisect.bisect_right(rises, f)
+        if k < len(rises):
+            pulse_edge.append(rises[k] - f)
     return {"ping_pong_us": _stats_us(ping_pong), "pulse_ack_us": _stats_us(pulse_ack),
             "pulse_edge_us": _stats_us(pulse_edge), "device_turnaround_us": _stats_us(turnaround),
             "edges": len(rises), "pulses": len(pulses)}
