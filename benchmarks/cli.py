@@ -14,6 +14,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "rig": ("benchmarks.rig_bench", "the full rig loop vs the naive loop (also: `vpigeon bench [--seconds S ...]`)"),
     "model": ("benchmarks.model_step", "latency of one CRBM generation / fill-in step vs the physical floor"),
     "train": ("benchmarks.train_speed", "CRBM training throughput"),
+    "bridge": ("benchmarks.bridge_pty", "sync-device round trips over a pty / sim:// and send_pulse cost"),
+    "simavr": ("benchmarks.bridge_simavr", "sync-device round trips in simulated time under simavr"),
 }
 
 
