@@ -73,7 +73,10 @@ def _open_log(path: Path) -> sqlite3.Connection:
 
 def run_naive(seconds: float, size_px: tuple[int, int], mode: str, trial, sync_url: str,
               work_dir: Path, rate_hz: float = 120.0, samples: int = 0, warmup_s: float = 5.0) -> dict:
-    """Run the naive loop for ``seconds`` of wall time (at most ``seconds * rate_hz`` frames); returns the same dict as :func:`benchmarks.rig_loop.collect`."""
+    """Run the naive loop for ``seconds`` of wall time (at most ``seconds * rate_hz`` frames).
+
+    Returns the same dict as :func:`benchmarks.rig_loop.collect`.
+    """
     from firmware_bridge import messages as m
     from firmware_bridge.transports import open_transport
 
@@ -99,24 +102,26 @@ def run_naive(seconds: float, size_px: tuple[int, int], mode: str, trial, sync_u
             time.sleep(1.0 / rate_hz)
             transport.read(0.0)  # discard what the device sent (outside the timed stages)
             k += 1
-        cpu_end_ns = time.thread_time_ns()
+        cpu_end_ns, wall_end_ns = time.thread_time_ns(), time.monotonic_ns()
     finally:
         cpu1 = os.times()
         rss_t, rss = sampler.stop()
         db.close()
         transport.close()
         target.close()
-    t = {name: a[:k] for name, a in t.items()}
-    scheduled = t0 + np.arange(k, dtype=np.int64) * period_ns
     totals = {"process_cpu_s": (cpu1.user + cpu1.system) - (cpu0.user + cpu0.system),
-              "wall_s": (time.monotonic_ns() - t0) / 1e9, "peak_rss_bytes": peak_rss_bytes(),
-              "frames_planned": n}
-    work_ns = sum(t[s] for s in _STAGES)
-    cpu_ns = np.diff(t["cpu"], append=cpu_end_ns)  # thread CPU from frame start to the next
-    return {"scheduled_ns": scheduled, "started_ns": t["started"], "presented_ns": t["presented"],
-            "dropped": np.zeros(k, bool), "stages": {s: t[s] for s in _STAGES}, "work_ns": work_ns,
-            "cpu_ns": cpu_ns, "rss_t_ns": rss_t, "rss_bytes": rss, "warmup_s": float(warmup_s),
-            "totals": totals}
+              "wall_s": (wall_end_ns - t0) / 1e9, "peak_rss_bytes": peak_rss_bytes(), "frames_planned": n}
+    t = {name: a[:k] for name, a in t.items()}
+    t["cpu"] = np.diff(t["cpu"], append=cpu_end_ns)  # thread CPU from frame start to the next
+    return _as_run(t, t0 + np.arange(k, dtype=np.int64) * period_ns, rss_t, rss, totals, warmup_s)
+
+
+def _as_run(t: dict, scheduled_ns: np.ndarray, rss_t, rss, totals: dict, warmup_s: float) -> dict:
+    """The naive loop's arrays ``t`` (each (k,)) in the format of :func:`benchmarks.rig_loop.collect`."""
+    return {"scheduled_ns": scheduled_ns, "started_ns": t["started"], "presented_ns": t["presented"],
+            "dropped": np.zeros(len(scheduled_ns), bool), "stages": {s: t[s] for s in _STAGES},
+            "work_ns": sum(t[s] for s in _STAGES), "cpu_ns": t["cpu"], "rss_t_ns": rss_t,
+            "rss_bytes": rss, "warmup_s": float(warmup_s), "totals": totals}
 
 
 def _naive_frame(k, t, step, integ, pos, rot, target, transport, db, m) -> None:

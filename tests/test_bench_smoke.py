@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from benchmarks import cli as bench_cli
-from benchmarks import report
+from benchmarks import report, rig_markdown
 from controller.render.headless import egl_available
 from conftest import require
 
@@ -74,6 +74,9 @@ def test_bench_generate_sim_with_naive_baseline(tmp_path, capsys):
     assert isinstance(traced["growth_bytes"], int) and len(traced["top"]) >= 1
     text = capsys.readouterr().out
     assert "log_enqueue" in text and "lateness" in text and "ours/naive" in text
+    assert rig_markdown.main(["rig_markdown", str(out)]) == 0
+    tables = capsys.readouterr().out
+    assert "| ours |" in tables and "| naive |" in tables and "render_and_present" in tables
 
 
 def test_bench_playback_host_firmware_under_load(tmp_path):
