@@ -1,4 +1,4 @@
-"""``vpigeon session summary SESSION [--json]`` and ``vpigeon session export SESSION --csv|--npz [--out F]``."""
+"""``vpigeon session summary SESSION [--json]``, ``vpigeon session export SESSION --csv|--npz [--out F]``."""
 
 from __future__ import annotations
 

@@ -35,7 +35,7 @@ from controller.schedule import FrameSchedule
 from controller.sdnotify import SdNotifier
 from controller.trial import load_trial
 from vpigeon import __version__
-from vpigeon.errors import ConfigError, DeviceError, VPigeonError
+from vpigeon.errors import ConfigError, DeviceError
 
 logger = logging.getLogger(__name__)
 

@@ -43,7 +43,7 @@ def _config_from_meta(meta: dict, bundle: Path | None) -> rig_config.RigConfig:
         table[section] = {k: ("" if v is None else v) for k, v in values.items()}
     if bundle is not None:
         table["model"]["bundle"] = str(bundle)
-    return rig_config.from_dict(table, source=f"session config")
+    return rig_config.from_dict(table, source=f"session config of {meta.get('started_utc', '?')}")
 
 
 def _check_bundle(meta: dict, bundle_dir: Path) -> None:
@@ -68,7 +68,9 @@ def replay(session: str | Path, bundle: str | Path | None = None, model=None) ->
         model = RuntimeModel.load(cfg.model.bundle, threads=cfg.model.threads)
     frames = read_frames(session)
     ids = frames["frame_id"]
-    if len(ids) == 0 or not np.array_equal(ids, np.arange(len(ids))):
+    if len(ids) == 0:
+        raise SessionError(f"{session}: the session has no frames to replay")
+    if not np.array_equal(ids, np.arange(len(ids))):
         raise SessionError(f"{session}: frame ids are not 0..{len(ids) - 1} without gaps")
     factory = SessionFactory(cfg, model, None, with_log=False)
     engine = factory.engine()

@@ -27,7 +27,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 
 from controller.records import FLAG_COLUMNS, TIME_COLUMNS, FrameRing
 from vpigeon.errors import SessionError

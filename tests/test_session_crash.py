@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import signal
 import sqlite3
-import time
 
-import pytest
 
 from controller.replay import replay
 from controller.session_read import read_events, read_frames
