@@ -9,7 +9,11 @@ A *run* is the dict of :func:`benchmarks.rig_loop.collect` (per-slot arrays);
   commands and its ``present`` waits for them, ``glFinish``; the naive loop's
   ``render`` is draw + ``glFinish`` and its ``present`` the readback, so only
   the sum compares like with like);
-- ``lateness``: wake - deadline over every slot;
+- ``lateness``: wake - deadline over every slot; ``lateness_after_wait``
+  over the slots the loop reached early (the previous record was committed
+  before this slot's deadline): the clock's wake-up precision alone, without
+  the overruns of earlier frames; ``overruns``: frames whose work took
+  longer than a period;
 - ``frame_work``: started -> record committed (presented frames);
 - ``cpu_per_frame``: loop-thread CPU time per slot, and the process mean;
 - ``dropped``: the loop's own count (skipped slots) and, comparable between
@@ -68,6 +72,14 @@ def memory_figures(rss_t_ns: np.ndarray, rss_bytes: np.ndarray, warmup_s: float,
     return out
 
 
+def _lateness_after_wait(run: dict) -> np.ndarray:
+    """Wake - deadline (ns) of the presented slots whose previous slot ended before their deadline."""
+    started, scheduled = run["started_ns"], run["scheduled_ns"]
+    prev_end = started[:-1] + run["work_ns"][:-1]
+    ok = (prev_end < scheduled[1:]) & ~run["dropped"][1:] & ~run["dropped"][:-1]
+    return (started[1:] - scheduled[1:])[ok]
+
+
 def summarize(run: dict, period_ns: int) -> dict:
     """JSON-ready figures of one run (see the module docstring)."""
     shown = ~run["dropped"]
@@ -78,6 +90,8 @@ def summarize(run: dict, period_ns: int) -> dict:
         "frames": int(n), "presented": int(shown.sum()),
         "stages": {s: percentiles_us(stages[s][shown]) for s in STAGES},
         "lateness": percentiles_us(run["started_ns"] - run["scheduled_ns"]),
+        "lateness_after_wait": percentiles_us(_lateness_after_wait(run)),
+        "overruns": int((run["work_ns"][shown] > period_ns).sum()),
         "frame_work": percentiles_us(run["work_ns"][shown]),
         "cpu_per_frame": {**percentiles_us(run["cpu_ns"]),
                           "process_mean_us": totals["process_cpu_s"] * 1e6 / max(n, 1)},
@@ -100,7 +114,7 @@ def ratios(ours: dict, naive: dict) -> dict:
     """ours / naive for every figure that both have (None where naive is 0 or missing)."""
     out = {"stages": {s: {k: _ratio(ours["stages"][s][k], naive["stages"][s][k]) for k in STATS}
                       for s in STAGES}}
-    for fig in ("lateness", "frame_work", "cpu_per_frame"):
+    for fig in ("lateness", "lateness_after_wait", "frame_work", "cpu_per_frame"):
         out[fig] = {k: _ratio(ours[fig][k], naive[fig][k]) for k in STATS}
     out["cpu_per_frame"]["process_mean_us"] = _ratio(ours["cpu_per_frame"]["process_mean_us"],
                                                      naive["cpu_per_frame"]["process_mean_us"])
@@ -146,7 +160,7 @@ def format_table(label: str, ours: dict, naive: dict | None = None, ratio: dict 
     for s in STAGES:
         lines.append(_rows(s, ours["stages"][s], naive and naive["stages"][s],
                            ratio and ratio["stages"][s]))
-    for fig in ("frame_work", "lateness", "cpu_per_frame"):
+    for fig in ("frame_work", "lateness", "lateness_after_wait", "cpu_per_frame"):
         lines.append(_rows(fig, ours[fig], naive and naive[fig], ratio and ratio[fig]))
     d, m = ours["dropped"], ours["memory"]
     line = (f"frames {ours['frames']}, presented {ours['presented']}, dropped (loop) {d['loop_skipped']}, "

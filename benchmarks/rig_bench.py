@@ -50,6 +50,7 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--naive-seconds", type=float, default=None,
                    help="naive-loop length (default min(seconds, 60); 0 = no naive run)")
     p.add_argument("--json", help="write every figure to this JSON file (the PNG goes next to it)")
+    p.add_argument("--raw", help="also save every per-slot array to this .npz (to recompute figures)")
     p.add_argument("--out", help="folder for the session logs (default: a temporary folder)")
     p.add_argument("--samples", type=int, default=0, help="MSAA samples of both render targets (default 0)")
     p.add_argument("--tracemalloc", action="store_true",
@@ -172,4 +173,21 @@ def main(argv: list[str]) -> int:
         json_path.write_text(json.dumps(result, indent=2))
         print(f"wrote {json_path}")
     print(f"wrote {result['png']}")
+    if args.raw:
+        save_raw(Path(args.raw), runs)
+        print(f"wrote {args.raw}")
     return 0
+
+
+def save_raw(path: Path, runs: dict) -> None:
+    """Every per-slot array of every variant, as ``VARIANT.KEY`` (stages as ``VARIANT.stage.NAME``)."""
+    import numpy as np
+    arrays = {}
+    for name, run in runs.items():
+        for key, value in run.items():
+            if isinstance(value, np.ndarray):
+                arrays[f"{name}.{key}"] = value
+        for stage, value in run["stages"].items():
+            arrays[f"{name}.stage.{stage}"] = value
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)

@@ -31,15 +31,17 @@ def _runs(results: list[dict]):
 
 
 def summary_table(results: list[dict]) -> str:
-    rows = ["| run | variant | frames | dropped (loop) | slots without a new frame | lateness µs "
-            "median / p99 / p99.9 / max | frame work µs median / p99 / p99.9 / max | loop CPU/frame µs "
+    rows = ["| run | variant | frames | dropped (loop) | slots without a new frame | overruns | lateness µs "
+            "median / p99 / p99.9 / max | lateness after a wait µs median / p99 / p99.9 / max | "
+            "frame work µs median / p99 / p99.9 / max | loop CPU/frame µs "
             "(median) | process CPU/frame µs | peak RSS MiB | RSS growth after warm-up MiB |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for res, what, name, v in _runs(results):
         m = v["memory"]
         growth = m["growth_after_warmup_bytes"]
         rows.append(f"| {what} | {name} | {v['frames']} | {v['dropped']['loop_skipped']} | "
-                    f"{v['dropped']['grid_slots_without_new_frame']} | {_stat(v['lateness'])} | "
+                    f"{v['dropped']['grid_slots_without_new_frame']} | {v['overruns']} | "
+                    f"{_stat(v['lateness'])} | {_stat(v['lateness_after_wait'])} | "
                     f"{_stat(v['frame_work'])} | {_f(v['cpu_per_frame']['median_us'])} | "
                     f"{_f(v['cpu_per_frame']['process_mean_us'])} | {m['peak_rss_bytes'] / 2**20:.0f} | "
                     f"{'–' if growth is None else f'{growth / 2**20:+.2f}'} |")
@@ -55,7 +57,7 @@ def stage_table(results: list[dict]) -> str:
 
 
 def ratio_table(results: list[dict]) -> str:
-    figs = (*STAGES, "frame_work", "lateness", "cpu_per_frame")
+    figs = (*STAGES, "frame_work", "lateness", "lateness_after_wait", "cpu_per_frame")
     rows = ["| run | variant | " + " | ".join(f"{f} (median, p99.9)" for f in figs) + " |",
             "|---|---|" + "---|" * len(figs)]
     for res in results:

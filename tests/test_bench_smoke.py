@@ -65,11 +65,16 @@ def test_bench_generate_sim_with_naive_baseline(tmp_path, capsys):
     require("Mesa EGL (headless OpenGL 3.3)", egl_available(), _EGL_HINT)
     out = tmp_path / "bench.json"
     rc = bench_cli.main(["bench", "--seconds", "1", "--resolution", "96x64", "--naive-seconds", "0.5",
-                         "--tracemalloc", "--json", str(out), "--out", str(tmp_path / "work")])
+                         "--tracemalloc", "--json", str(out), "--out", str(tmp_path / "work"),
+                         "--raw", str(tmp_path / "raw.npz")])
     assert rc == 0
     res = json.loads(out.read_text())
     _check_report(res, {"ours", "naive"}, 120, out.with_suffix(".png"))
     assert res["spec"]["mode"] == "generate" and res["info"]["sync_url"].startswith("sim://")
+    with np.load(tmp_path / "raw.npz") as raw:
+        assert raw["ours.started_ns"].shape == (120,) and raw["ours.stage.model"].dtype == np.int64
+        assert len(raw["naive.started_ns"]) == res["variants"]["naive"]["frames"]
+    assert res["variants"]["ours"]["lateness_after_wait"]["n"] <= 120
     traced = res["variants"]["ours"]["memory"]["tracemalloc"]
     assert isinstance(traced["growth_bytes"], int) and len(traced["top"]) >= 1
     text = capsys.readouterr().out
