@@ -2,7 +2,7 @@
 
 :func:`run_demo` writes a rig config into ``out_dir``, runs the daemon for
 ``seconds`` at 120 Hz (headless EGL target, simulated sync device with a
-simulated display/photodiode), prints the session summary (frames, drops,
+simulated display/photodiode, SCHED_FIFO where permitted), prints the session summary (frames, drops,
 lateness percentiles, time per stage, sync) and renders a preview image of
 the bird's last logged pose. ``python -m controller.rig_demo [OUT_DIR]``
 runs it on its own.
@@ -21,7 +21,7 @@ from controller.daemon import Daemon
 from controller.session_read import read_frames, summarize
 
 
-def demo_config(out_dir: Path, bundle: Path | None = None, size_px=(256, 192)) -> Path:
+def demo_config(out_dir: Path, bundle: Path | None = None, size_px=(256, 192), fifo_priority: int = 0) -> Path:
     """Write the demo's rig TOML into ``out_dir`` and return its path."""
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "demo-rig.toml"
@@ -44,6 +44,8 @@ mode = "generate"
 seed = 7
 [control]
 socket = "ctl.sock"
+[realtime]
+fifo_priority = {int(fifo_priority)}
 """)
     return path
 
@@ -71,10 +73,15 @@ def render_preview(session: Path, out_png: Path, size_px=(640, 480)) -> Path:
     return out_png
 
 
-def run_demo(out_dir: str | Path = "demo-out", seconds: float = 20.0, bundle: Path | None = None) -> dict:
-    """Run the daemon for ``seconds``, print the summary, write ``preview.png``; returns the summary."""
+def run_demo(out_dir: str | Path = "demo-out", seconds: float = 20.0, bundle: Path | None = None,
+             fifo_priority: int = 10) -> dict:
+    """Run the daemon for ``seconds``, print the summary, write ``preview.png``; returns the summary.
+
+    ``fifo_priority`` > 0 (default 10) runs the loop under SCHED_FIFO where permitted (else
+    a warning and ordinary scheduling); 0 leaves the scheduler alone.
+    """
     out_dir = Path(out_dir).resolve()
-    cfg = config.load(demo_config(out_dir, bundle))
+    cfg = config.load(demo_config(out_dir, bundle, fifo_priority=fifo_priority))
     before = set(cfg.session.log_dir.glob("*.sqlite")) if cfg.session.log_dir.exists() else set()
     print(f"rig demo: {seconds:g} s at {cfg.display.refresh_hz:g} Hz, headless "
           f"{cfg.display.width_px}x{cfg.display.height_px}, {cfg.sync.url}, bundle {cfg.model.bundle}")
