@@ -40,6 +40,7 @@ _CALIBRATION_COMMANDS = {
     "calibrate": ("calibration.cli", "calibrate the display: geometry, gamma, photodiode latency, clock, show"),
 }
 _DEPLOY_COMMANDS = {
+    "demo": ("vpigeon.demo", "run the rig headless on the bundled model for 20 s (what `make demo` runs)"),
     "install-systemd": ("vpigeon.deploy", "install/uninstall the rig daemon as a systemd service (systemd/install.sh)"),
 }
 _BENCH_COMMANDS = {
