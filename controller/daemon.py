@@ -16,6 +16,7 @@ import logging
 import platform
 import signal
 import socket
+import sqlite3
 import sys
 import threading
 import time
@@ -35,7 +36,7 @@ from controller.schedule import FrameSchedule
 from controller.sdnotify import SdNotifier
 from controller.trial import load_trial
 from vpigeon import __version__
-from vpigeon.errors import ConfigError, DeviceError
+from vpigeon.errors import ConfigError, DeviceError, SessionError, VPigeonError
 
 logger = logging.getLogger(__name__)
 
@@ -138,10 +139,14 @@ class SessionFactory:
                 "t0_ns": schedule.t0_ns, "period_ns": schedule.period_ns,
                 "display_hz": self.cfg.display.refresh_hz, "model_fps": self.model_fps,
                 "order": self.order, **self.extra_meta}
-        return SessionLog(path, ring, meta, self.cfg.session.flush_interval_s,
-                          sync_source=self.device,
-                          display_latency_ns=int(self._display_latency_ms() * 1e6),
-                          period_ns=schedule.period_ns).start()
+        try:
+            return SessionLog(path, ring, meta, self.cfg.session.flush_interval_s,
+                              sync_source=self.device,
+                              display_latency_ns=int(self._display_latency_ms() * 1e6),
+                              period_ns=schedule.period_ns).start()
+        except (OSError, sqlite3.Error) as exc:
+            raise SessionError(f"cannot create the session log {path} ({exc})",
+                               hint="make session.log_dir in the rig config a writable directory") from None
 
 
 def open_model(cfg: RigConfig):
@@ -235,6 +240,7 @@ class Daemon:
         self.device = None
         self.control: ControlServer | None = None
         self._status_stop = threading.Event()
+        self.exit_code = 0
 
     def _open(self) -> None:
         cfg = self.cfg
@@ -252,7 +258,12 @@ class Daemon:
         factory = SessionFactory(cfg, model, device, calibration)
         self.factory = factory
         self.loop = RigLoop(clock, target, device, factory, factory.resolve_mode, self.notifier)
-        self.control = ControlServer(cfg.control.socket, self.loop).start()
+        try:
+            self.control = ControlServer(cfg.control.socket, self.loop).start()
+        except OSError as exc:
+            raise VPigeonError(f"cannot open the control socket {cfg.control.socket} ({exc})",
+                               hint="set control.socket in the rig config to a writable path "
+                                    "shorter than 108 bytes") from None
 
     def run(self) -> int:
         """Run until shutdown; returns the exit code (0 on a clean stop)."""
@@ -280,7 +291,7 @@ class Daemon:
             leave_realtime(rt)
             restore()
             self._close()
-        return 0
+        return self.exit_code
 
     def _run_loop(self) -> None:
         try:
@@ -296,6 +307,9 @@ class Daemon:
         if not reply.get("ok"):
             logger.error("autostart failed: %s", reply.get("error"))
             print(f"error: session start failed: {reply.get('error')}", file=sys.stderr)
+            if reply.get("hint"):
+                print(f"hint: {reply['hint']}", file=sys.stderr)
+            self.exit_code = 2
             self.loop.submit("shutdown")
 
     def _install_signals(self):

@@ -118,3 +118,15 @@ def test_render_fault_mid_session_ends_in_a_safe_state(tmp_path, rig_bundle, mon
     assert err and "injected" in err[0]["detail"]["message"]
     assert end and end[0]["detail"]["reason"] == "fault"
     assert read_meta(_session(tmp_path))["log_stats"]["ring_overruns"] == 0
+
+
+def test_unwritable_log_dir_fails_the_autostart_with_exit_2(tmp_path, rig_bundle, capsys):
+    require_egl()
+    base = _table(config.load(write_config(tmp_path, rig_bundle)))
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    base["session"]["log_dir"] = str(blocker / "sessions")  # a directory below a file
+    assert Daemon(config.from_dict(base), seconds=0.5, environ={}).run() == 2
+    err = capsys.readouterr().err
+    assert "session log" in err and "session.log_dir" in err
+    assert not (tmp_path / "ctl.sock").exists()
