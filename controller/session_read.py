@@ -79,9 +79,10 @@ def summarize(path) -> dict:
     events = read_events(path)
     shown = f["dropped"] == 0
     s = {k: f[k][shown] for k in ("started_ns", "scheduled_ns", "pose_ready_ns", "render_done_ns",
-                                   "presented_ns", "pulse_ns", "device_pulse_host_ns",
+                                   "presented_ns", "pulse_ns", "device_pulse_us", "device_pulse_host_ns",
                                    "photodiode_host_ns")}
-    acked = s["device_pulse_host_ns"] >= 0
+    acked = s["device_pulse_us"] >= 0
+    mapped = s["device_pulse_host_ns"] >= 0  # ACKs whose device time maps to host time (clock synced)
     seen = s["photodiode_host_ns"] >= 0
     n = int(len(f["frame_id"]))
     period_ns = meta.get("period_ns", 0)
@@ -100,7 +101,7 @@ def summarize(path) -> dict:
         "present_interval": _stats_us(np.diff(s["presented_ns"])),
         "sync": {"acked": int(acked.sum()), "missing_acks": int((~acked).sum()),
                  "longest_ack_gap": _longest_run(~acked),
-                 "pulse_to_device_edge": _stats_us((s["device_pulse_host_ns"] - s["pulse_ns"])[acked]),
+                 "pulse_to_device_edge": _stats_us((s["device_pulse_host_ns"] - s["pulse_ns"])[mapped]),
                  "photodiode_seen": int(seen.sum()), "missing_photodiode": int((~seen).sum()),
                  "present_to_photodiode": _stats_us((s["photodiode_host_ns"] - s["presented_ns"])[seen])},
         "events": {k: sum(1 for e in events if e["kind"] == k) for k in sorted({e["kind"] for e in events})},
