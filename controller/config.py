@@ -57,6 +57,7 @@ class ModelConfig:
 class SyncConfig:
     url: str = "sim://"
     display_latency_ms: float = 0.0  # expected photodiode delay, used to join edges to frames
+    connect_timeout_s: float = 5.0  # how long start-up waits for the device to answer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,6 +140,7 @@ _CHECKS = {
     "model.fps": lambda v: v == 0 or 1 <= v <= 1000,
     "sync.url": lambda v: "://" in v or v.startswith("/"),
     "sync.display_latency_ms": lambda v: 0 <= v <= 1000,
+    "sync.connect_timeout_s": lambda v: 0.1 <= v <= 600,
     "session.flush_interval_s": lambda v: 0.01 <= v <= 0.5,
     "session.mode": lambda v: v in MODES,
     "session.seed": lambda v: 0 <= v < 2**63,

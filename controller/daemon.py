@@ -181,7 +181,7 @@ def open_device(cfg: RigConfig):
     except ImportError as exc:
         raise DeviceError(f"sync device {cfg.sync.url}: firmware_bridge.host is unavailable ({exc})",
                           hint="reinstall vpigeon (`pip install -e .`)") from None
-    return SyncClient(cfg.sync.url).open()
+    return SyncClient(cfg.sync.url).open(timeout_s=cfg.sync.connect_timeout_s)
 
 
 def apply_calibration(cfg: RigConfig, target) -> dict:

@@ -56,6 +56,7 @@ def test_missing_device_is_a_clear_error(tmp_path, rig_bundle):
     require_egl()
     base = _table(config.load(write_config(tmp_path, rig_bundle)))
     base["sync"]["url"] = "serial:///dev/nonexistent-vpigeon"
+    base["sync"]["connect_timeout_s"] = 0.5
     with pytest.raises(DeviceError) as err:
         Daemon(config.from_dict(base), seconds=0.25, environ={}).run()
     assert "nonexistent-vpigeon" in str(err.value) and err.value.hint

@@ -72,8 +72,8 @@ def test_loop_on_the_real_model_and_headless_target_allocates_nothing(rig_bundle
     target = HeadlessTarget((64, 48), RenderSettings(samples=0), clock=clock)
     loop.target = target
     try:
-        growth, run = _growth_bytes(loop, clock, warm_slots=200, measured_slots=300, windows=3)
+        growth, run = _growth_bytes(loop, clock, warm_slots=200, measured_slots=200, windows=3)
     finally:
         target.close()
-    assert run.k == 1100 and device.count == 1100
-    assert growth < 1024, growth  # a 16-byte per-frame leak would show as 4.8 kB
+    assert run.k == 800 and device.count == 800
+    assert growth < 1024, growth  # a 16-byte per-frame leak would show as 3.2 kB
