@@ -145,9 +145,11 @@ def test_sync_join_and_summary(daemon_session):
 
 
 def test_replay_matches_bit_for_bit(daemon_session):
+    from controller.cli_replay import main as replay_main
     session = daemon_session["stop"]["session"]
     result = replay(session)
     assert result.ok, result
+    assert replay_main(["replay", session]) == 0
     rows = read_frames(session)
     assert result.frames == len(rows["frame_id"])
     # and replay is not vacuous: a tampered pose is caught
@@ -160,3 +162,4 @@ def test_replay_matches_bit_for_bit(daemon_session):
     db.close()
     bad = replay(session)
     assert not bad.ok and bad.first_mismatch == 50 and bad.mismatches == 1
+    assert replay_main(["replay", session]) == 1

@@ -6,6 +6,8 @@ import signal
 import sqlite3
 
 
+import pytest
+
 from controller.replay import replay
 from controller.session_read import read_events, read_frames
 from controller.control import request
@@ -44,13 +46,14 @@ def test_kill_9_loses_at_most_the_last_flush_interval(tmp_path, rig_bundle):
     assert replay(path).ok  # what survived is a complete, replayable prefix
 
 
-def test_sigterm_stops_cleanly_with_the_log_flushed(tmp_path, rig_bundle):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_cleanly_with_the_log_flushed(tmp_path, rig_bundle, sig):
     require_egl()
     cfg = write_config(tmp_path, rig_bundle, autostart=True)
     proc = start_daemon(cfg)
     wait_socket(tmp_path / "ctl.sock", proc)
     wait_frames(tmp_path / "ctl.sock", 60)
-    rc, out = stop_daemon(proc, signal.SIGTERM)
+    rc, out = stop_daemon(proc, sig)
     assert rc == 0, out
     path = _only_session(tmp_path)
     end = [e for e in read_events(path) if e["kind"] == "session_end"]
