@@ -219,15 +219,7 @@ class RigLoop:
     def _run_slot(self, run: SessionRun) -> None:
         k, clock = run.k, self.clock
         scheduled = run.schedule.deadline_ns(k)
-        now = clock.now_ns()
-        if run.after_drop:
-            run.after_drop = False  # the slot after a drop batch is shown even if late (no spiral)
-        elif run.schedule.is_missed(k, now):
-            # one decision from one timestamp: every slot already missed now is dropped
-            end = run.schedule.first_playable(k, now)
-            for j in range(k, end if run.stop_at is None else min(end, run.stop_at)):
-                self._drop_slot(run, j, now)
-            run.after_drop = True
+        if self._dropped_batch(run, k, clock.now_ns()):
             return
         clock.sleep_until_ns(scheduled)
         started = clock.now_ns()
@@ -260,6 +252,19 @@ class RigLoop:
         engine.prepare(k + 1)  # the next frame's model step, while waiting for its deadline
         if self.notifier is not None:
             self.notifier.watchdog(pulse)
+
+    def _dropped_batch(self, run: SessionRun, k: int, now: int) -> bool:
+        """Drop every slot from k on that is missed at ``now`` (one decision); True if any."""
+        if run.after_drop:
+            run.after_drop = False  # the slot after a drop batch is shown even if late (no spiral)
+            return False
+        if not run.schedule.is_missed(k, now):
+            return False
+        end = run.schedule.first_playable(k, now)
+        for j in range(k, end if run.stop_at is None else min(end, run.stop_at)):
+            self._drop_slot(run, j, now)
+        run.after_drop = True
+        return True
 
     def _drop_slot(self, run: SessionRun, k: int, detected: int) -> None:
         """Skip slot k: content computed and logged (``started`` = when the miss was seen)."""
