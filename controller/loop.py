@@ -30,11 +30,13 @@ Steady state allocates nothing that outlives a slot (tests/test_loop_alloc.py).
 from __future__ import annotations
 
 import dataclasses
+import gc
 import logging
 import queue
 from typing import Any, Callable
 
 from controller.modes import ContentEngine
+from controller.realtime import controlled_collect
 from controller.records import (COL_DROPPED, COL_FRAME, COL_MODE, COL_MODEL_FRAME, COL_PATCH,
                                 COL_POSE_READY, COL_PRESENTED, COL_PULSE, COL_RENDER_DONE,
                                 COL_SCHEDULED, COL_STARTED, MODE_CODES, NO_TIME, FrameRing)
@@ -54,6 +56,7 @@ TRANSITIONS: dict[tuple[str, str], str] = {
 }
 STATES = ("idle", "running", "stopping", "shutdown")
 _IDLE_POLL_NS = 5_000_000
+_COLLECT_EVERY_POLLS = 200  # ~1 s of idle
 
 
 @dataclasses.dataclass
@@ -124,6 +127,7 @@ class RigLoop:
         self.run_: SessionRun | None = None
         self.sessions_done = 0
         self.last_session: dict = {}
+        self._idle_polls = 0
 
     # -- commands ----------------------------------------------------------
     def submit(self, name: str, args: dict | None = None, reply=None) -> None:
@@ -191,6 +195,7 @@ class RigLoop:
                              "presented": run.presented, "dropped": run.dropped}
         self.run_ = None
         self.sessions_done += 1
+        gc.collect()  # between sessions: the one full collection (the GC is off while running)
         if why != "fault":  # after a fault the target may be unusable; the daemon closes it
             self.target.draw_blank(False)
             self.target.present()
@@ -214,6 +219,9 @@ class RigLoop:
         now = self.clock.now_ns()
         if self.notifier is not None:
             self.notifier.watchdog(now)
+        self._idle_polls += 1
+        if self._idle_polls % _COLLECT_EVERY_POLLS == 0:
+            controlled_collect()  # the GC is disabled while the daemon runs; collect when idle
         self.clock.sleep_until_ns(now + _IDLE_POLL_NS)
 
     def _run_slot(self, run: SessionRun) -> None:
