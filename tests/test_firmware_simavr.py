@@ -31,6 +31,12 @@ FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
 SIMAVR = FW_DIR / "build" / "vpigeon-simavr"
 CPU_HZ = 16_000_000
 CYCLES_PER_US = CPU_HZ // 1_000_000
+# On the chip an output-compare edge is exact to the cycle. simavr runs due timer
+# events after the instruction in flight completes, and the harness stamps the pin
+# change with that cycle, so a simulated edge can lag by up to one instruction
+# (at most 4 cycles on the ATmega328P, e.g. CALL/RET or interrupt entry). Which
+# instruction is in flight depends on when host bytes arrive, so it varies by run.
+EDGE_JITTER_CYCLES = 4
 
 
 @pytest.fixture(scope="module")
@@ -139,7 +145,7 @@ def test_pulse_width_in_cycles_and_ack_times_match_edges(device):
     assert len(rises) == len(falls) == len(widths), edges
     for w, r, f in zip(widths, rises, falls):
         expected = (w or 1000) * CYCLES_PER_US
-        assert abs((f - r) - expected) <= 1, (w, f - r)  # output compare: exact to a cycle
+        assert abs((f - r) - expected) <= EDGE_JITTER_CYCLES, (w, f - r)  # output compare
     # device µs of each leading edge = ACK.t_us + a constant (the timer's start)
     offsets = [r / CYCLES_PER_US - a.t_us for r, a in zip(rises, acks)]
     assert max(offsets) - min(offsets) <= 1.0, offsets
@@ -258,7 +264,7 @@ def test_sync_client_drives_the_simulated_avr_at_120hz(simavr_binary, tmp_path):
         rises = [c for c, level in edges if level == 1]
         falls = [c for c, level in edges if level == 0]
         assert len(rises) == 60 and edges[-1][1] == 0  # STOP on close: output idle
-        assert all(abs((f - r) - 2000 * CYCLES_PER_US) <= 1 for r, f in zip(rises, falls))
+        assert all(abs((f - r) - 2000 * CYCLES_PER_US) <= EDGE_JITTER_CYCLES for r, f in zip(rises, falls))
         offsets = [r / CYCLES_PER_US - a.device_us for r, a in zip(rises, acks)]
         assert max(offsets) - min(offsets) <= 1.0
     finally:
