@@ -131,6 +131,8 @@ class SocketDeviceServer:
         self.url = f"socket://127.0.0.1:{self.port}"
         self._conn: socket.socket | None = None
         self._bridge: _Bridge | None = None
+        self._lock = threading.Lock()
+        self._closed = False
         self._accept = threading.Thread(target=self._serve, daemon=True, name="vpigeon-sim-accept")
         self._accept.start()
 
@@ -142,13 +144,24 @@ class SocketDeviceServer:
             except OSError:
                 return  # listener closed
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._conn = conn
-            self._bridge = _Bridge(self.device, conn.fileno(), lambda c=conn: c.recv(4096), conn.sendall)
+            with self._lock:  # close() may have run while accept() was returning
+                if self._closed:
+                    conn.close()
+                    return
+                self._conn = conn
+                self._bridge = _Bridge(self.device, conn.fileno(), lambda c=conn: c.recv(4096), conn.sendall)
             self._bridge.wait_peer_closed()
             self._bridge.stop()
             conn.close()
 
     def close(self) -> None:
+        """Stop serving; a connected client's next read fails as if the cable was pulled."""
+        with self._lock:
+            self._closed = True
+        try:
+            self._listener.shutdown(socket.SHUT_RDWR)  # wakes a blocked accept() on Linux
+        except OSError:
+            pass
         self._listener.close()
         if self._bridge is not None:
             self._bridge.stop()
