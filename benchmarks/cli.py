@@ -16,6 +16,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "train": ("benchmarks.train_speed", "CRBM training throughput"),
     "bridge": ("benchmarks.bridge_pty", "sync-device round trips over a pty / sim:// and send_pulse cost"),
     "simavr": ("benchmarks.bridge_simavr", "sync-device round trips in simulated time under simavr"),
+    "render": ("benchmarks.render_speed", "headless render time per frame"),
 }
 
 

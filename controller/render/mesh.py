@@ -135,16 +135,44 @@ def _finish(local_p: np.ndarray, local_n: np.ndarray, tris: np.ndarray, centre, 
 
 
 def ellipsoid(centre, radii_mm, colour: ColourFn, *, bone: int, rotation=None,
-              material: float = MATTE, n_lat: int = 14, n_lon: int = 24) -> Mesh:
-    """A closed ellipsoid (UV sphere scaled by ``radii_mm`` (3,), then rotated, then moved)."""
-    theta = np.linspace(0.0, np.pi, n_lat + 1)  # from +x pole to -x pole
+              material: float = MATTE, n_lat: int = 14, n_lon: int = 24,
+              theta: np.ndarray | None = None) -> Mesh:
+    """A closed ellipsoid (UV sphere scaled by ``radii_mm`` (3,), then rotated, then moved).
+
+    The rings lie at polar angles ``theta`` (R,) rad, from the +x pole (0) to
+    the -x pole (π); by default ``n_lat + 1`` evenly spaced ones.
+    """
+    if theta is None:
+        theta = np.linspace(0.0, np.pi, n_lat + 1)
     phi = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
     t, f = np.meshgrid(theta, phi, indexing="ij")
     unit = np.stack([np.cos(t), np.sin(t) * np.cos(f), np.sin(t) * np.sin(f)], -1).reshape(-1, 3)
     radii = np.asarray(radii_mm, dtype=float)
     normal = unit / radii
-    return _finish(unit * radii, normal, _grid_triangles(n_lat + 1, n_lon, True), centre,
+    return _finish(unit * radii, normal, _grid_triangles(len(theta), n_lon, True), centre,
                    rotation, colour, material, bone)
+
+
+def pattern_rings(centre, radii_mm, colour: ColourFn, *, rotation=None, n_lat: int = 64,
+                  n_lon: int = 32, shape_step: int = 4) -> np.ndarray:
+    """Ring angles (R,) rad for a patterned ellipsoid: a subset of ``n_lat + 1`` even rings.
+
+    Kept are every ``shape_step``-th ring (the shape) and both rings on each
+    side of every place where the painted colour changes. Between two kept
+    rings the colour is then constant, so the ellipsoid built on these rings
+    shows exactly the fine one's pattern (same rings, same colours at the
+    edges) with far fewer triangles.
+    """
+    fine = ellipsoid(centre, radii_mm, colour, bone=0, rotation=rotation, n_lat=n_lat,
+                     n_lon=n_lon)
+    ring_rgb = fine.colours.reshape(n_lat + 1, n_lon, 3)
+    changes = np.any(ring_rgb[1:] != ring_rgb[:-1], axis=(1, 2))     # (n_lat,) ring i vs i + 1
+    keep = np.zeros(n_lat + 1, bool)
+    keep[::shape_step] = True
+    keep[[0, -1]] = True
+    keep[:-1] |= changes
+    keep[1:] |= changes
+    return np.linspace(0.0, np.pi, n_lat + 1)[keep]
 
 
 def tube(length_mm: float, radii_mm: Sequence[float], colour: ColourFn, *, bone: int,

@@ -27,14 +27,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.render.mesh import (
-    GLOSSY, IRIDESCENT, MATTE, SKIN, Mesh, ellipsoid, merge, orient_outwards, ring_chain, rot_x, rot_y,
-    rot_z, solid, tube,
+    GLOSSY, IRIDESCENT, MATTE, SKIN, Mesh, ellipsoid, merge, orient_outwards, pattern_rings, ring_chain,
+    rot_x, rot_y, rot_z, solid, tube,
 )
 
 NECK_RINGS = 9
 BODY_BONE, HEAD_BONE, NECK_FIRST_BONE = 0, 1, 2
 LEG_FIRST_BONE = NECK_FIRST_BONE + NECK_RINGS      # left tibia, left tarsus, left foot, right ...
 BONE_COUNT = LEG_FIRST_BONE + 6
+WING_RADII_MM = (86.0, 13.0, 31.0)
+WING_SHAPE_STEP = 4
+SMALL_PART_GRID = {"n_lat": 8, "n_lon": 12}     # cere, foot pads: a few mm across
+FACE_GRID = {"n_lat": 10, "n_lon": 16}
 
 
 @dataclass(frozen=True)
@@ -136,8 +140,11 @@ def _torso(d: PigeonDimensions, c: PigeonColours) -> list[Mesh]:
     for side in (1.0, -1.0):
         wing_rot = rot_z(side * 6.0) @ rot_y(-8.0) @ rot_x(side * -12.0)
         centre = (-38.0, side * 32.0, 6.0)
-        parts.append(ellipsoid(centre, (86, 13, 31), _wing_colour(c, centre, wing_rot),
-                               bone=BODY_BONE, rotation=wing_rot, n_lat=64, n_lon=32))
+        paint = _wing_colour(c, centre, wing_rot)
+        rings = pattern_rings(centre, WING_RADII_MM, paint, rotation=wing_rot,
+                              n_lat=64, n_lon=32, shape_step=WING_SHAPE_STEP)
+        parts.append(ellipsoid(centre, WING_RADII_MM, paint, bone=BODY_BONE, rotation=wing_rot,
+                               n_lon=32, theta=rings))
     return parts
 
 
@@ -145,10 +152,11 @@ def _head(c: PigeonColours) -> list[Mesh]:
     b = HEAD_BONE
     parts = [
         ellipsoid((0, 0, 0), (21, 14.5, 16), solid(c.head), bone=b),
-        ellipsoid((13, 0, -2), (11, 9, 9), solid(c.head), bone=b),
+        ellipsoid((13, 0, -2), (11, 9, 9), solid(c.head), bone=b, **FACE_GRID),
         tube(17.0, (3.6, 2.9, 2.0, 0.8), solid(c.beak), bone=b, start=(19, 0, -2.5),
              rotation=rot_y(10.0), material=GLOSSY, flatten=0.75),
-        ellipsoid((19.5, 0, 1.2), (5.5, 4.0, 3.0), solid(c.cere), bone=b, rotation=rot_y(12.0)),
+        ellipsoid((19.5, 0, 1.2), (5.5, 4.0, 3.0), solid(c.cere), bone=b, rotation=rot_y(12.0),
+                  **SMALL_PART_GRID),
     ]
     for side in (1.0, -1.0):
         parts.append(ellipsoid((7, side * 11.8, 4.5), (4.2, 3.6, 4.2), _eye_colour(c, side),
@@ -170,7 +178,7 @@ def _leg(d: PigeonDimensions, c: PigeonColours, first_bone: int) -> list[Mesh]:
                   material=SKIN)
     foot = first_bone + 2
     parts = [tibia, tarsus, ellipsoid((0, 0, 3), (5, 4.5, 3.5), solid(c.leg), bone=foot,
-                                       material=SKIN)]
+                                       material=SKIN, **SMALL_PART_GRID)]
     for angle, length in ((-28.0, 33.0), (0.0, 40.0), (28.0, 33.0), (180.0, 22.0)):
         parts.append(tube(length, (2.6, 2.3, 1.8, 0.9), _toe_colour(c, length), bone=foot,
                           start=(0, 0, 2.2), rotation=rot_z(angle) @ rot_y(3.0),

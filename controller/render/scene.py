@@ -6,6 +6,15 @@ constructor. Per frame :meth:`PigeonScene.draw` only recomputes the bone
 matrices into a fixed float32 array (:class:`~controller.render.skeleton.
 PigeonSkeleton`), writes it into the uniform buffer, and issues one draw call.
 
+Partial redraw (``RenderSettings.dirty_rect``, on by default): the
+framebuffer is kept between frames and each frame clears and draws only
+inside the scissor box of the bird's screen rectangle now and in the last
+frame (:mod:`~controller.render.dirty_rect`), plus the photodiode patch. The
+whole framebuffer is redrawn on the first frame, after a camera, gamma LUT or
+background change, after :meth:`PigeonScene.invalidate`, and when the scene
+draws into another framebuffer. The picture is the full redraw's, pixel for
+pixel (tests/test_render_dirty_rect.py).
+
 Gamma: the fragment shader maps the final colour through the LUT; the
 background colour is mapped by the same LUT on the CPU when either changes;
 the **photodiode patch is drawn at full white (1, 1, 1) or black (0, 0, 0)
@@ -21,8 +30,9 @@ import moderngl
 import numpy as np
 
 from controller.render.camera import camera_position_mm, default_camera
+from controller.render.dirty_rect import BirdScreenBounds, DirtyRect, bone_box_corners
 from controller.render.pigeon_model import (
-    PigeonColours, PigeonDimensions, build_pigeon_mesh,
+    BONE_COUNT, PigeonColours, PigeonDimensions, build_pigeon_mesh,
 )
 from controller.render.shaders import FRAGMENT_SHADER, LUT_CAPACITY, VERTEX_SHADER
 from controller.render.skeleton import PigeonSkeleton
@@ -44,7 +54,10 @@ class RenderSettings:
     photodiode_size_px : int
         Side of the square patch in pixels (0 disables it).
     samples : int
-        MSAA samples (0 = off).
+        MSAA samples (0 = off; on llvmpipe 4 samples cost several times the frame).
+    dirty_rect : bool
+        Redraw only where the bird is and was (see the module docstring);
+        False redraws the whole framebuffer every frame.
     light_dir : tuple of 3 float
         World direction towards the key light (normalised on use).
     """
@@ -52,7 +65,8 @@ class RenderSettings:
     background_rgb: tuple = (0.55, 0.60, 0.52)
     photodiode_corner: str = "bottom-right"
     photodiode_size_px: int = 64
-    samples: int = 4
+    samples: int = 0
+    dirty_rect: bool = True
     light_dir: tuple = (0.35, -0.55, 0.75)
     colours: PigeonColours = field(default_factory=PigeonColours)
     dims: PigeonDimensions = field(default_factory=PigeonDimensions)
@@ -151,6 +165,9 @@ class PigeonScene:
         self._vbo = self.ctx.buffer(mesh.interleaved().tobytes())
         self._ibo = self.ctx.buffer(mesh.triangles.astype(np.int32).tobytes())
         self._ubo = self.ctx.buffer(reserve=self.skeleton.bones.nbytes)
+        bounds = BirdScreenBounds(bone_box_corners(mesh.positions_mm, mesh.bone, BONE_COUNT),
+                                  self.size_px)
+        self._dirty = DirtyRect(bounds, self.size_px)
         self.program["Bones"].binding = 0
         self.vao = self.ctx.vertex_array(
             self.program,
@@ -170,6 +187,8 @@ class PigeonScene:
         self.program["u_view"].write(self._view_cm)
         self.program["u_proj"].write(self._proj_cm)
         self.program["u_cam_pos"].value = tuple(float(v) for v in camera_position_mm(view))
+        self._dirty.bounds.set_camera(view, proj)
+        self._dirty.invalidate()
 
     def set_gamma_lut(self, lut: np.ndarray) -> None:
         """Upload ``lut`` (L,) (or (L, 3) per channel) float32 in [0, 1].
@@ -195,6 +214,16 @@ class PigeonScene:
         """Background colour ``rgb`` (3,) in [0, 1], before the gamma LUT."""
         self.background_rgb = tuple(float(v) for v in rgb)
         self._clear_rgb = tuple(float(v) for v in map_through_lut(rgb, self._lut_table))
+        self._dirty.invalidate()
+
+    def invalidate(self) -> None:
+        """Redraw the whole framebuffer next frame (call after drawing anything else into it)."""
+        self._dirty.invalidate()
+
+    @property
+    def last_redraw_px(self) -> tuple[int, int, int, int] | None:
+        """(x, y, w, h), origin bottom-left, that the last frame redrew; None = everything."""
+        return self._dirty.last_scissor
 
     def draw(self, fbo: moderngl.Framebuffer, pos_mm: np.ndarray, rot: np.ndarray,
              photodiode_on: bool) -> None:
@@ -203,21 +232,26 @@ class PigeonScene:
             raise RenderError(f"pose arrays have shapes {pos_mm.shape} and {rot.shape}; "
                               "expected (4, 3) and (4, 3, 3)",
                               hint="pass world segment poses in the order body, head, left_foot, right_foot")
-        self._ubo.write(self.skeleton.update(pos_mm, rot))
+        bones = self.skeleton.update(pos_mm, rot)
+        self._ubo.write(bones)
         fbo.use()
+        fbo.scissor = self._dirty.for_bird(fbo, bones) if self.settings.dirty_rect else None
         r, g, b = self._clear_rgb
         fbo.clear(r, g, b, 1.0, depth=1.0)
         self.ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)   # CCW = front (mesh.py)
         self._ubo.bind_to_uniform_block(0)
         self._lut_ubo.bind_to_uniform_block(1)
         self.vao.render(moderngl.TRIANGLES)
+        fbo.scissor = None
         self._draw_patch(fbo, photodiode_on)
 
     def draw_blank(self, fbo: moderngl.Framebuffer, photodiode_on: bool) -> None:
         """Background and photodiode patch only."""
         fbo.use()
+        fbo.scissor = self._dirty.for_blank(fbo) if self.settings.dirty_rect else None
         r, g, b = self._clear_rgb
         fbo.clear(r, g, b, 1.0, depth=1.0)
+        fbo.scissor = None
         self._draw_patch(fbo, photodiode_on)
 
     def _draw_patch(self, fbo: moderngl.Framebuffer, photodiode_on: bool) -> None:
