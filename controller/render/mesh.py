@@ -88,6 +88,60 @@ def merge(meshes: Sequence[Mesh]) -> Mesh:
     )
 
 
+#: an :func:`ellipsoid` mesh of at least 8 rings × 12 around holds its solid shrunk by this
+#: factor (its faces are at least cos(half ring step) · cos(half sector) ≈ 0.947 out)
+INNER_SCALE = 0.93
+
+
+@dataclass(frozen=True)
+class Ellipsoid:
+    """The solid an :func:`ellipsoid` mesh approximates, in its bone's frame (mm)."""
+
+    centre_mm: tuple
+    radii_mm: tuple
+    rotation: np.ndarray | None = None
+
+    def contains(self, points_mm: np.ndarray, scale: float = INNER_SCALE) -> np.ndarray:
+        """(N,) bool: which points (N, 3) lie inside the solid shrunk by ``scale``."""
+        R = np.eye(3) if self.rotation is None else np.asarray(self.rotation, dtype=float)
+        local = (np.asarray(points_mm, float) - np.asarray(self.centre_mm, float)) @ R
+        return np.sum((local / np.asarray(self.radii_mm, float)) ** 2, axis=1) < scale ** 2
+
+
+def drop_hidden(parts: Sequence[tuple[Mesh, Ellipsoid | None]],
+                scale: float = INNER_SCALE) -> list[Mesh]:
+    """The part meshes without the triangles that lie wholly inside another part's solid.
+
+    ``parts`` are (mesh, solid or None) pairs on one rigid bone. A triangle
+    whose three vertices are inside a (shrunk, convex) solid lies inside the
+    closed tessellated surface of that solid, so no viewpoint outside the
+    parts sees it: every ray to it first crosses the union's surface, and the
+    triangles on that surface are all kept (none lies inside another solid).
+    The picture is the same; the renderer skips the hidden triangles' work.
+    """
+    bones = {float(b) for mesh, _ in parts for b in np.unique(mesh.bone)}
+    if len(bones) > 1:
+        raise ValueError(f"drop_hidden needs parts on one rigid bone, got bones {sorted(bones)}")
+    kept = []
+    for k, (mesh, _) in enumerate(parts):
+        hidden = np.zeros(len(mesh.triangles), bool)
+        for j, (_, solid) in enumerate(parts):
+            if solid is not None and j != k:
+                hidden |= solid.contains(mesh.positions_mm, scale)[mesh.triangles].all(axis=1)
+        kept.append(Mesh(mesh.positions_mm, mesh.normals, mesh.colours, mesh.material, mesh.bone,
+                         mesh.triangles[~hidden]))
+    return kept
+
+
+def drop_unused_vertices(mesh: Mesh) -> Mesh:
+    """The mesh without the vertices no triangle uses (indices renumbered, order kept)."""
+    used = np.zeros(len(mesh.positions_mm), bool)
+    used[mesh.triangles.ravel()] = True
+    renumber = np.cumsum(used) - 1
+    return Mesh(mesh.positions_mm[used], mesh.normals[used], mesh.colours[used],
+                mesh.material[used], mesh.bone[used], renumber[mesh.triangles].astype(np.int32))
+
+
 def rot_x(deg: float) -> np.ndarray:
     """(3, 3) rotation about x by ``deg`` degrees (right-handed)."""
     c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))

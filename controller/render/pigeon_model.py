@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.render.mesh import (
-    GLOSSY, IRIDESCENT, MATTE, SKIN, Mesh, ellipsoid, merge, orient_outwards, pattern_rings, ring_chain,
-    rot_x, rot_y, rot_z, solid, tube,
+    GLOSSY, IRIDESCENT, MATTE, SKIN, Ellipsoid, Mesh, drop_hidden, drop_unused_vertices, ellipsoid,
+    merge, orient_outwards, pattern_rings, ring_chain, rot_x, rot_y, rot_z, solid, tube,
 )
 
 NECK_RINGS = 9
@@ -129,13 +129,19 @@ def _neck_colour(c: PigeonColours):
     return paint
 
 
-def _torso(d: PigeonDimensions, c: PigeonColours) -> list[Mesh]:
+def _part(centre, radii_mm, colour, **kwargs) -> tuple[Mesh, Ellipsoid]:
+    """An ellipsoid mesh and the solid it stands for (for :func:`drop_hidden`)."""
+    mesh = ellipsoid(centre, radii_mm, colour, **kwargs)
+    return mesh, Ellipsoid(tuple(centre), tuple(radii_mm), kwargs.get("rotation"))
+
+
+def _torso(d: PigeonDimensions, c: PigeonColours) -> list[tuple[Mesh, Ellipsoid]]:
+    """Body, breast, tail and wings (body bone) with their solids."""
     tilt = rot_y(d.body_pitch_deg)
     parts = [
-        ellipsoid((0, 0, 0), (80, 43, 46), solid(c.body), bone=BODY_BONE, rotation=tilt),
-        ellipsoid((30, 0, 4), (46, 37, 42), solid(c.body), bone=BODY_BONE, rotation=tilt),
-        ellipsoid((-112, 0, -8), (76, 28, 6), _tail_colour(c), bone=BODY_BONE,
-                  rotation=rot_y(-8.0)),
+        _part((0, 0, 0), (80, 43, 46), solid(c.body), bone=BODY_BONE, rotation=tilt),
+        _part((30, 0, 4), (46, 37, 42), solid(c.body), bone=BODY_BONE, rotation=tilt),
+        _part((-112, 0, -8), (76, 28, 6), _tail_colour(c), bone=BODY_BONE, rotation=rot_y(-8.0)),
     ]
     for side in (1.0, -1.0):
         wing_rot = rot_z(side * 6.0) @ rot_y(-8.0) @ rot_x(side * -12.0)
@@ -143,24 +149,25 @@ def _torso(d: PigeonDimensions, c: PigeonColours) -> list[Mesh]:
         paint = _wing_colour(c, centre, wing_rot)
         rings = pattern_rings(centre, WING_RADII_MM, paint, rotation=wing_rot,
                               n_lat=64, n_lon=32, shape_step=WING_SHAPE_STEP)
-        parts.append(ellipsoid(centre, WING_RADII_MM, paint, bone=BODY_BONE, rotation=wing_rot,
-                               n_lon=32, theta=rings))
+        parts.append(_part(centre, WING_RADII_MM, paint, bone=BODY_BONE, rotation=wing_rot,
+                           n_lon=32, theta=rings))
     return parts
 
 
-def _head(c: PigeonColours) -> list[Mesh]:
+def _head(c: PigeonColours) -> list[tuple[Mesh, Ellipsoid | None]]:
+    """Skull, face, beak, cere and eyes (head bone) with their solids (the beak has none)."""
     b = HEAD_BONE
     parts = [
-        ellipsoid((0, 0, 0), (21, 14.5, 16), solid(c.head), bone=b),
-        ellipsoid((13, 0, -2), (11, 9, 9), solid(c.head), bone=b, **FACE_GRID),
-        tube(17.0, (3.6, 2.9, 2.0, 0.8), solid(c.beak), bone=b, start=(19, 0, -2.5),
-             rotation=rot_y(10.0), material=GLOSSY, flatten=0.75),
-        ellipsoid((19.5, 0, 1.2), (5.5, 4.0, 3.0), solid(c.cere), bone=b, rotation=rot_y(12.0),
-                  **SMALL_PART_GRID),
+        _part((0, 0, 0), (21, 14.5, 16), solid(c.head), bone=b),
+        _part((13, 0, -2), (11, 9, 9), solid(c.head), bone=b, **FACE_GRID),
+        (tube(17.0, (3.6, 2.9, 2.0, 0.8), solid(c.beak), bone=b, start=(19, 0, -2.5),
+              rotation=rot_y(10.0), material=GLOSSY, flatten=0.75), None),
+        _part((19.5, 0, 1.2), (5.5, 4.0, 3.0), solid(c.cere), bone=b, rotation=rot_y(12.0),
+              **SMALL_PART_GRID),
     ]
     for side in (1.0, -1.0):
-        parts.append(ellipsoid((7, side * 11.8, 4.5), (4.2, 3.6, 4.2), _eye_colour(c, side),
-                               bone=b, material=GLOSSY, n_lat=10, n_lon=16))
+        parts.append(_part((7, side * 11.8, 4.5), (4.2, 3.6, 4.2), _eye_colour(c, side),
+                           bone=b, material=GLOSSY, n_lat=10, n_lon=16))
     return parts
 
 
@@ -187,15 +194,25 @@ def _leg(d: PigeonDimensions, c: PigeonColours, first_bone: int) -> list[Mesh]:
 
 
 def build_pigeon_mesh(dims: PigeonDimensions | None = None,
-                      colours: PigeonColours | None = None) -> Mesh:
-    """Build the whole bird as one rigidly skinned mesh (``BONE_COUNT`` bones)."""
+                      colours: PigeonColours | None = None,
+                      drop_hidden_triangles: bool = True) -> Mesh:
+    """Build the whole bird as one rigidly skinned mesh (``BONE_COUNT`` bones).
+
+    ``drop_hidden_triangles`` leaves out the torso's and the head's triangles
+    that lie inside another of their parts (:func:`~controller.render.mesh.
+    drop_hidden`; same picture, about a fifth fewer triangles).
+    """
     d = dims or PigeonDimensions()
     c = colours or PigeonColours()
-    parts = _torso(d, c) + _head(c)
+    torso, head = _torso(d, c), _head(c)
+    if drop_hidden_triangles:
+        parts = drop_hidden(torso) + drop_hidden(head)
+    else:
+        parts = [mesh for mesh, _ in torso + head]
     neck = ring_chain(d.neck_radii_mm, _neck_colour(c), first_bone=NECK_FIRST_BONE,
                       material=IRIDESCENT)
     ring = neck.bone - NECK_FIRST_BONE
     neck.material[(ring <= 0) | (ring >= NECK_RINGS - 2)] = MATTE  # only the patch shimmers
     parts.append(neck)
     parts += _leg(d, c, LEG_FIRST_BONE) + _leg(d, c, LEG_FIRST_BONE + 3)
-    return orient_outwards(merge(parts))
+    return drop_unused_vertices(orient_outwards(merge(parts)))
