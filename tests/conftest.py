@@ -40,6 +40,14 @@ def require_program(program: str, install: str) -> str:
     return path  # type: ignore[return-value]
 
 
+def require_egl() -> None:
+    """Skip (locally) or fail (in CI) unless a headless EGL OpenGL context can be made."""
+    from controller.render.headless import egl_available
+
+    require("Mesa EGL (headless OpenGL 3.3)", egl_available(),
+            "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri")
+
+
 @pytest.fixture
 def sample_bvh() -> Path:
     return SAMPLE_BVH

@@ -13,24 +13,10 @@ from calibration.geometry import (
 )
 from vpigeon.errors import CalibrationError
 
+from conftest import require_egl  # noqa: E402
+
 GEOM = DisplayGeometry(screen_size_mm=(527.0, 296.5), resolution_px=(1920, 1080), viewing_distance_mm=350.0,
                        eye_offset_mm=(60.0, -45.0), screen_center_mm=(0.0, 0.0, 160.0))
-
-
-def _egl_available() -> bool:
-    try:
-        import moderngl
-
-        moderngl.create_standalone_context(backend="egl").release()
-        return True
-    except Exception:
-        return False
-
-
-def require_egl():
-    from conftest import require
-
-    require("Mesa EGL", _egl_available(), "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri")
 
 
 geometries = st.builds(

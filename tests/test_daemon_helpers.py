@@ -14,22 +14,9 @@ from pathlib import Path
 import pytest
 
 from controller.control import request
-from conftest import require
+from conftest import require, require_egl  # noqa: F401 (re-exported for the daemon tests)
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def egl_available() -> bool:
-    try:
-        import moderngl
-        moderngl.create_standalone_context(backend="egl").release()
-        return True
-    except Exception:
-        return False
-
-
-def require_egl() -> None:
-    require("Mesa EGL", egl_available(), "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri")
 
 
 @pytest.fixture(scope="session")
