@@ -53,7 +53,8 @@ def _model_step(mode: str, trial):
             i = state["i"] % len(trial.frames)
             state["i"] += 1
             partial = (trial.frames[i] - model.norm_mean) / model.norm_std
-            v = fill_in_free_energy_frame(model.layer1, v_past, partial, trial.known[i])
+            known = trial.known[i]
+            v = partial if known.all() else fill_in_free_energy_frame(model.layer1, v_past, partial, known)
         else:
             v, h1 = generate_step_2layer(model, v_past, h1_past, rng.random((K, H2)))
             h1_past[1:] = h1_past[:-1].copy()

@@ -70,6 +70,7 @@ def parse_resolution(text: str) -> tuple[int, int]:
 def make_trial(work_dir: Path, frames: int = 2400, seed: int = 3) -> Path:
     """A synthetic playback trial (``vpigeon synth``: feet occluded in ~10 % of frames)."""
     from model_export.cli_data import main as data_main
+    work_dir.mkdir(parents=True, exist_ok=True)
     path = work_dir / "trial.npz"
     data_main(["synth", "--frames", str(frames), "--seed", str(seed), "--out", str(path)])
     return path

@@ -90,11 +90,12 @@ def test_bench_playback_host_firmware_under_load(tmp_path):
             "apt-get install -y gcc make")
     out = tmp_path / "bench.json"
     rc = bench_cli.main(["bench", "rig", "--seconds", "1", "--resolution", "96x64", "--mode", "playback",
-                         "--device", "host", "--load", "1", "--naive-seconds", "0", "--json", str(out)])
+                         "--device", "host", "--load", "1", "--naive-seconds", "0.5", "--json", str(out)])
     assert rc == 0
     res = json.loads(out.read_text())
     fifo = res["info"]["fifo_permitted"]
-    _check_report(res, {"ours", "ours_fifo"} if fifo is True else {"ours"}, 120, out.with_suffix(".png"))
+    _check_report(res, {"ours", "ours_fifo", "naive"} if fifo is True else {"ours", "naive"}, 120,
+                  out.with_suffix(".png"))
     assert res["info"]["sync_url"].startswith("/") and res["spec"]["load"] == 1
     if fifo is True:
         assert res["variants"]["ours_fifo"]["totals"]["realtime"]["sched_fifo"] is True
