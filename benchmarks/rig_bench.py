@@ -93,6 +93,14 @@ def machine(gl: dict | None) -> dict:
             "numpy": numpy.__version__, "onnxruntime": onnxruntime.__version__}
 
 
+def bundle_info() -> dict:
+    """Which bundled model ran: layers, sizes, the model hash (``controller/default_bundle/bundle.json``)."""
+    from controller.config import DEFAULT_BUNDLE
+    b = json.loads((DEFAULT_BUNDLE / "bundle.json").read_text())
+    return {"dir": str(DEFAULT_BUNDLE), "layers": b.get("layers"), "dims": b.get("dims"),
+            "model_sha256": b.get("model_sha256"), "weights_dtype": b.get("weights_dtype")}
+
+
 def _variants(args) -> list[tuple[str, int]]:
     fifo = args.fifo or ("both" if args.load else "off")
     out = [] if fifo == "on" else [("ours", 0)]
@@ -142,7 +150,7 @@ def build_report(args, argv: list[str], summaries: dict, info: dict) -> dict:
         "format": "vpigeon-bench-rig", "version": 1, "command": " ".join(argv),
         "spec": {"seconds": args.seconds, "resolution": args.resolution, "mode": args.mode,
                  "load": args.load, "device": args.device, "rate_hz": 120.0, "samples": args.samples},
-        "machine": machine(info.get("gl")), "info": info, "variants": summaries,
+        "machine": machine(info.get("gl")), "bundle": bundle_info(), "info": info, "variants": summaries,
         "ratios": {n: report.ratios(summaries[n], naive) for n in ours_names} if naive else {},
         "targets": {n: report.targets(summaries[n]) for n in ours_names},
     }
