@@ -67,7 +67,8 @@ def measure(size_px: tuple[int, int], samples: int, path: str, frames: int, warm
         for k in range(warmup):
             target.draw(*poses[k], k % 2 == 0)
             target.present()
-        target.read_pixels()            # compiles the resolve/readback path outside the timing
+        for _ in range(3):              # compile the resolve/readback path, warm its buffers
+            target.read_pixels()
         for k in range(warmup, warmup + frames):
             c0, t0 = time.process_time_ns(), time.perf_counter_ns()
             target.draw(*poses[k], k % 2 == 0)

@@ -36,7 +36,8 @@ BODY_BONE, HEAD_BONE, NECK_FIRST_BONE = 0, 1, 2
 LEG_FIRST_BONE = NECK_FIRST_BONE + NECK_RINGS      # left tibia, left tarsus, left foot, right ...
 BONE_COUNT = LEG_FIRST_BONE + 6
 WING_RADII_MM = (86.0, 13.0, 31.0)
-WING_SHAPE_STEP = 4
+WING_SHAPE_STEP = 4                                 # wing rings: every 4th of 64, plus the pattern's
+WING_AROUND = 24                                    # wing sectors (32: ~0.4 ms more per 720p frame)
 SMALL_PART_GRID = {"n_lat": 8, "n_lon": 12}     # cere, foot pads: a few mm across
 FACE_GRID = {"n_lat": 10, "n_lon": 16}
 
@@ -148,9 +149,9 @@ def _torso(d: PigeonDimensions, c: PigeonColours) -> list[tuple[Mesh, Ellipsoid]
         centre = (-38.0, side * 32.0, 6.0)
         paint = _wing_colour(c, centre, wing_rot)
         rings = pattern_rings(centre, WING_RADII_MM, paint, rotation=wing_rot,
-                              n_lat=64, n_lon=32, shape_step=WING_SHAPE_STEP)
+                              n_lat=64, n_lon=WING_AROUND, shape_step=WING_SHAPE_STEP)
         parts.append(_part(centre, WING_RADII_MM, paint, bone=BODY_BONE, rotation=wing_rot,
-                           n_lon=32, theta=rings))
+                           n_lon=WING_AROUND, theta=rings))
     return parts
 
 
