@@ -59,22 +59,37 @@ def percentiles_us(ns: np.ndarray) -> dict:
             "p99_9_us": float(np.percentile(us, 99.9)), "max_us": float(us.max())}
 
 
-def time_calls(fn, steps: int, warmup: int = 20) -> np.ndarray:
-    """Wall time (ns) of ``steps`` calls of ``fn()``, GC off, into a preallocated array."""
+def time_calls(fn, steps: int, warmup: int = 20, cpu: np.ndarray | None = None) -> np.ndarray:
+    """Wall time (ns) of ``steps`` calls of ``fn()``, GC off, into a preallocated array.
+
+    With ``cpu`` (int64, length ``steps``) also each call's thread CPU time:
+    on a shared machine wall time includes preemption, CPU time does not.
+    """
     for _ in range(warmup):
         fn()
     out = np.empty(steps, np.int64)
-    clock = time.perf_counter_ns
+    cpu = np.empty(steps, np.int64) if cpu is None else cpu
+    clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
     gc.collect()
     gc.disable()
     try:
         for i in range(steps):
+            c0 = cpu_clock()
             t0 = clock()
             fn()
             out[i] = clock() - t0
+            cpu[i] = cpu_clock() - c0
     finally:
         gc.enable()
     return out
+
+
+def measure(fn, steps: int, warmup: int = 20) -> dict:
+    """Wall-time percentiles of ``fn()`` plus its thread-CPU-time percentiles (``cpu_*``)."""
+    cpu = np.empty(steps, np.int64)
+    result = percentiles_us(time_calls(fn, steps, warmup, cpu))
+    result.update({f"cpu_{k}": v for k, v in percentiles_us(cpu).items() if k != "n"})
+    return result
 
 
 class Floor:
@@ -234,7 +249,7 @@ def pipelined_frames(rt, steps: int) -> dict:
             cpu[i] = cpu_clock() - c0
     finally:
         gc.enable()
-    return {"critical_path": percentiles_us(crit), "cpu_per_frame": percentiles_us(cpu)}
+    return {"critical_path": percentiles_us(crit), "cpu_per_frame": percentiles_us(cpu)}  # cpu: thread time
 
 
 def _same_frames(a, b, n: int = 200) -> bool:
@@ -257,14 +272,14 @@ def fillin_paths(model, rt, steps: int, ref_steps: int) -> dict:
     rt.step_generate(frame)
     partial = frame.copy()
     out = np.zeros(24, np.float32)
-    runtime = time_calls(lambda: rt.step_fillin(partial, known, out), steps)
+    runtime = measure(lambda: rt.step_fillin(partial, known, out), steps)
     l1 = model.layer1
     past = np.asarray(model.seed_history[-12:][::-1], np.float64).reshape(1, -1)
     bv, bh = dynamic_biases(l1, past)
     frame_norm = (partial - model.norm_mean) / model.norm_std
     start = np.where(known, frame_norm, model.seed_history[-1])[None]   # missing dims from the previous frame
-    ref = time_calls(lambda: free_energy_fill(l1, bv, bh, start, known), ref_steps, warmup=3)
-    return {"fillin_runtime": percentiles_us(runtime), "fillin_scipy_cg": percentiles_us(ref)}
+    ref = measure(lambda: free_energy_fill(l1, bv, bh, start, known), ref_steps, warmup=3)
+    return {"fillin_runtime": runtime, "fillin_scipy_cg": ref}
 
 
 _POSITION_COLS = np.array([0, 1, 2, 6, 7, 8, 12, 13, 14, 18, 19, 20])
@@ -361,16 +376,16 @@ def run_benchmark(model, steps: int, ref_steps: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         bundle = Path(tmp) / "bundle"
         export_model(model, bundle, weights="float16", int8=True)
-        results["numpy_reference"] = percentiles_us(time_calls(numpy_reference_step(model), steps, 3))
-        results["onnx_first_built"] = percentiles_us(time_calls(onnx_first_built_step(bundle), steps))
+        results["numpy_reference"] = measure(numpy_reference_step(model), steps, 3)
+        results["onnx_first_built"] = measure(onnx_first_built_step(bundle), steps)
         rts = {p: RuntimeModel.load(bundle, precision=p) for p in ("float32", "int8")}
         for precision, rt in rts.items():
             out = np.zeros(24, np.float32)
-            results[f"runtime_{precision}"] = percentiles_us(time_calls(lambda: rt.step_generate(out), steps))
+            results[f"runtime_{precision}"] = measure(lambda: rt.step_generate(out), steps)
         results["runtime_int8_pipelined"] = pipelined_frames(rts["int8"], steps)
         two = RuntimeModel.load(bundle, precision="int8", threads=2)
         out2 = np.zeros(24, np.float32)
-        results["runtime_int8_2threads"] = percentiles_us(time_calls(lambda: two.step_generate(out2), steps))
+        results["runtime_int8_2threads"] = measure(lambda: two.step_generate(out2), ref_steps)
         results["runtime_int8_2threads"]["bit_identical_to_1_thread"] = _same_frames(rts["int8"], two)
         results.update(fillin_paths(model, rts["float32"], steps, ref_steps))
     cost = step_cost(model)
@@ -391,12 +406,14 @@ def machine() -> dict:
 
 
 def format_table(report: dict) -> str:
-    lines = [f"{'path':<34}{'median':>9}{'p99':>9}{'p99.9':>9}{'max':>9}{'floor':>8}{'x floor':>8}   (us)"]
+    lines = [f"{'path':<38}{'n':>6}{'median':>8}{'p99':>8}{'p99.9':>8}{'max':>8}{'cpu med':>8}{'cpu p99':>8}"
+             f"{'floor':>7}{'x floor':>8}   (us)"]
     for name, r in report["results"].items():
         leaves = [(f"{name}.{k}", v) for k, v in r.items()] if "critical_path" in r else [(name, r)]
         for label, x in leaves:
-            lines.append(f"{label:<34}{x['median_us']:>9.0f}{x['p99_us']:>9.0f}{x['p99_9_us']:>9.0f}"
-                         f"{x['max_us']:>9.0f}{x['floor_us']:>8.0f}{x['median_over_floor']:>8.1f}")
+            cpu = [f"{x[k]:>8.0f}" if k in x else f"{'':>8}" for k in ("cpu_median_us", "cpu_p99_us")]
+            lines.append(f"{label:<38}{x['n']:>6}{x['median_us']:>8.0f}{x['p99_us']:>8.0f}{x['p99_9_us']:>8.0f}"
+                         f"{x['max_us']:>8.0f}{''.join(cpu)}{x['floor_us']:>7.0f}{x['median_over_floor']:>8.1f}")
     f = report["floor"]
     lines.append(f"floor: DRAM read {f['dram_read_GBps']:.1f} GB/s, float32 GEMM {f['sgemm_GFLOPs']:.1f} "
                  f"GFLOP/s, int8 GEMM {f['int8_GOPs']:.1f} GOP/s (1 thread)")
