@@ -78,7 +78,7 @@ def measure(size_px: tuple[int, int], samples: int, path: str, frames: int, warm
             draw.append(t1 - t0)
             full.append(t2 - t0)
             cpu.append(c2 - c0)
-            if k % readback_every == 0:
+            if (k - warmup) % readback_every == 0:
                 target.read_pixels()
                 readback.append(time.perf_counter_ns() - t2)
         renderer = target.ctx.info["GL_RENDERER"]

@@ -17,7 +17,7 @@ def test_render_benchmark_reports_both_paths_side_by_side(tmp_path, capsys):
             "apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri")
     out = tmp_path / "bench.json"
     assert render_speed.main(["render_speed", "--frames", "4", "--warmup", "2", "--resolutions",
-                              "64x48", "--samples", "0,4", "--readback-every", "2",
+                              "64x48", "--samples", "0,4", "--readback-every", "10",
                               "--json", str(out)]) == 0
     results = json.loads(out.read_text())
     assert [(r["samples"], r["path"]) for r in results] == [

@@ -5,6 +5,16 @@ Implements ``controller.interfaces.RenderTarget``. The bird is drawn into a
 :meth:`HeadlessTarget.present` waits for the GPU (``ctx.finish()``) and then
 takes the timestamp. Pixels are read back only when asked
 (:meth:`HeadlessTarget.read_pixels`: MSAA resolve + readback, allocates).
+By default only the bird's screen rectangle is redrawn each frame
+(``RenderSettings.dirty_rect``; see :mod:`controller.render.scene`).
+
+moderngl sends GL calls to the context that is current in the thread, which
+is the one created last: with two targets in one process, make a target's
+context current before using it (``with target.ctx: ...``).
+
+On llvmpipe (software OpenGL) the rasteriser's threads are set by the
+environment variable ``LP_NUM_THREADS``, read when the context is created;
+this module sets nothing (see docs/performance.md, "Render").
 """
 
 from __future__ import annotations
