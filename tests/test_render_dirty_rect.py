@@ -127,7 +127,7 @@ def test_bounds_hold_every_vertex_on_screen(pose, camera):
 
 def _dirty() -> tuple[DirtyRect, np.ndarray]:
     bounds = BirdScreenBounds(bone_box_corners(MESH.positions_mm, MESH.bone, BONE_COUNT), SIZE)
-    bounds.set_camera(*orbit_camera((0, 0, 100), 600, -90, 5, SIZE))
+    bounds.set_camera(*orbit_camera((0, 0, 100), 1200, -90, 5, SIZE))
     return DirtyRect(bounds, SIZE), PigeonSkeleton().update(*standing_pose())
 
 
@@ -160,7 +160,18 @@ def test_a_bird_behind_the_camera_means_a_full_redraw():
     dirty, _ = _dirty()
     fbo = object()
     dirty.for_bird(fbo, PigeonSkeleton().update(*standing_pose()))
-    behind = PigeonSkeleton().update(*standing_pose((0.0, -700.0)))   # camera at y = -600
+    behind = PigeonSkeleton().update(*standing_pose((0.0, -1300.0)))   # camera at y = -1200
     assert dirty.for_bird(fbo, behind) is None
     nan = PigeonSkeleton().update(*standing_pose((np.nan, 0.0)))
     assert dirty.for_bird(fbo, nan) is None
+
+
+def test_a_box_over_the_area_limit_means_a_full_redraw():
+    bounds = BirdScreenBounds(bone_box_corners(MESH.positions_mm, MESH.bone, BONE_COUNT), SIZE)
+    bounds.set_camera(*orbit_camera((0, 0, 100), 600, -90, 5, SIZE))
+    bones = PigeonSkeleton().update(*standing_pose())
+    fbo = object()
+    for fraction, partial in ((1.0, True), (0.01, False)):
+        dirty = DirtyRect(bounds, SIZE, full_redraw_fraction=fraction)
+        dirty.for_bird(fbo, bones)
+        assert (dirty.for_bird(fbo, bones) is not None) == partial

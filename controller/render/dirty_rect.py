@@ -12,7 +12,9 @@ rounded outwards and padded, holds every pixel the bird covers.
 box of a frame (last ∪ this) or ``None`` when the whole framebuffer must be
 redrawn: on the first frame, after :meth:`DirtyRect.invalidate` (camera,
 gamma LUT or background changed), when the framebuffer is another one, and
-when a box corner is not in front of the camera.
+when a box corner is not in front of the camera, and when the box would
+cover more than ``FULL_REDRAW_FRACTION`` of the framebuffer (a whole clear is
+cheaper then, and the picture is the same either way).
 
 Invariant between frames: outside the last rectangle the framebuffer holds
 the cleared background (colour and depth), so a partial redraw is pixel for
@@ -28,6 +30,9 @@ import numpy as np
 
 #: extra pixels around the bounds (float rounding; the bounds are already conservative)
 PAD_PX = 2
+#: redraw everything when the dirty box exceeds this fraction of the framebuffer: llvmpipe
+#: clears a scissored box at ~5 ns/px (a quad), the whole framebuffer at ~1.5 ns/px
+FULL_REDRAW_FRACTION = 0.25
 _MIN_W = 1e-6   # clip w at or below this: a corner is at or behind the eye
 
 
@@ -133,6 +138,8 @@ class DirtyRect:
     ----------
     bounds : BirdScreenBounds
     size_px : (int, int)
+    full_redraw_fraction : float
+        Above this fraction of the framebuffer's area, redraw it all.
 
     Attributes
     ----------
@@ -140,8 +147,10 @@ class DirtyRect:
         (x, y, w, h) the last frame redrew, or None (the whole framebuffer).
     """
 
-    def __init__(self, bounds: BirdScreenBounds, size_px: tuple[int, int]):
+    def __init__(self, bounds: BirdScreenBounds, size_px: tuple[int, int],
+                 full_redraw_fraction: float = FULL_REDRAW_FRACTION):
         self.bounds = bounds
+        self._max_area_px = full_redraw_fraction * size_px[0] * size_px[1]
         self._full_rect = np.array([0.0, 0.0, size_px[0], size_px[1]])
         self._empty_rect = np.array([size_px[0], size_px[1], 0.0, 0.0], float)
         self._last, self._current, self._union = self._full_rect.copy(), np.zeros(4), np.zeros(4)
@@ -179,5 +188,7 @@ class DirtyRect:
             self.last_scissor = None
             return None
         x0, y0, x1, y1 = self._union.tolist()
-        self.last_scissor = (int(x0), int(y0), max(0, int(x1 - x0)), max(0, int(y1 - y0)))
+        width, height = max(0, int(x1 - x0)), max(0, int(y1 - y0))
+        self.last_scissor = None if width * height > self._max_area_px else \
+            (int(x0), int(y0), width, height)
         return self.last_scissor
