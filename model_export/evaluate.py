@@ -127,8 +127,9 @@ def n_step(model, method, sequences, points, horizon, trials, rng) -> list:
 def head_bob_section(model, baselines, data, sequences, settings, rng) -> tuple[dict, dict]:
     """Table 1 figures for the data, the model's generated motion and AR generated motion."""
     fps = float(data.fps)
-    raw = [model.denormalise(s) for s in sequences]
-    n_gen = settings.gen_frames or max(len(s) for s in sequences)
+    # the head-bob needs body and head only (cols 0-11): occluded feet do not cut the runs
+    raw = [data.frames[a:b] for a, b in complete_runs(data.mask[:, :12], data.sequence_starts)]
+    n_gen = settings.gen_frames or max(len(s) for s in raw)
     gen_name = "crbm2" if model.layer2 is not None else "crbm1"
     motions = {"data": raw,
                gen_name: [model.denormalise(generate(model, n_gen, rng, gibbs=settings.gibbs))],
@@ -142,7 +143,7 @@ def detection_scores(data, analysis) -> dict | None:
     """Precision/recall of detected hold vs ``data.phase`` (None without ground truth)."""
     if data.phase is None:
         return None
-    truth = [data.phase[a:b] for a, b in complete_runs(data.mask, data.sequence_starts)]
+    truth = [data.phase[a:b] for a, b in complete_runs(data.mask[:, :12], data.sequence_starts)]
     scores = {}
     for signal in headbob.SIGNALS:
         det = np.concatenate([lab[signal] for lab in analysis.labels])

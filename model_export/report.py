@@ -103,7 +103,8 @@ def plot_headbob(path: Path, analyses: dict, fps: float, seconds: float = 3.0) -
     names = list(analyses)
     fig, axes = plt.subplots(2, len(names), figsize=(4 * len(names), 5), squeeze=False)
     for col, name in enumerate(names):
-        signals, labels = analyses[name].signals[0], analyses[name].labels[0]
+        longest = int(np.argmax([len(s["yaw"]) for s in analyses[name].signals]))
+        signals, labels = analyses[name].signals[longest], analyses[name].labels[longest]
         n = min(len(signals["path_length"]), int(seconds * fps))
         t = np.arange(n) / fps
         for row, (signal, unit) in enumerate((("path_length", "mm"), ("yaw", "deg"))):
