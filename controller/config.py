@@ -43,7 +43,7 @@ class RenderConfig:
     background: tuple[float, float, float] = (0.55, 0.6, 0.55)
     photodiode_size_px: int = 40
     photodiode_corner: str = "bottom-right"
-    samples: int = 4  # MSAA samples (0 = off)
+    samples: int = 0  # MSAA samples (0 = off; set 4 on a GPU rig)
 
 
 @dataclasses.dataclass(frozen=True)
