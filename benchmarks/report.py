@@ -60,7 +60,9 @@ def memory_figures(rss_t_ns: np.ndarray, rss_bytes: np.ndarray, warmup_s: float,
     """Peak RSS, RSS after warm-up vs end, growth and slope (bytes/min) after warm-up."""
     after = rss_t_ns >= rss_t_ns[0] + warmup_s * 1e9
     t, r = rss_t_ns[after], rss_bytes[after]
-    out = {"peak_rss_bytes": int(peak), "rss_start_bytes": int(rss_bytes[0]), "warmup_s": warmup_s,
+    # ru_maxrss (the kernel's high-water mark) is synced lazily and can trail a /proc sample
+    peak = max(int(peak), int(rss_bytes.max()))
+    out = {"peak_rss_bytes": peak, "rss_start_bytes": int(rss_bytes[0]), "warmup_s": warmup_s,
            "samples_after_warmup": int(len(r))}
     if len(r) >= 2:
         slope = np.polyfit((t - t[0]) / 60e9, r.astype(np.float64), 1)[0]
