@@ -15,9 +15,11 @@ Paths timed, each for ``--steps`` steps (10,000 by default) in one process:
 - ``fillin_runtime``: ``step_fillin`` with both feet missing; ``fillin_scipy_cg``:
   the scipy CG reference (``model_export.fillin.free_energy_fill``).
 
-The floor is measured in the same run: DRAM read bandwidth (streaming a
-256 MB array with BLAS sdot) and single-thread onnxruntime GEMM throughput
-(512^3 float32/float64 MatMul, int8 MatMulInteger). A path's floor is
+The floor is measured in the same run, on thread CPU time (best of 10-20):
+DRAM read bandwidth (streaming a 256 MB array with BLAS sdot) and
+single-thread onnxruntime GEMM throughput (512^3 float32/float64 MatMul,
+int8 MatMulInteger). The numpy reference runs with one BLAS thread
+(``OPENBLAS_NUM_THREADS=1`` unless set). A path's floor is
 ``max(weight bytes read per step / bandwidth, 2 * MACs per step / throughput)``.
 The machine is shared and noisy: compare paths within one run only. Weight
 bytes count each matrix once per step (W2 is re-read from cache by the Gibbs
@@ -35,7 +37,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# one BLAS thread, like the runtime's one onnxruntime thread (effective only if numpy is not loaded yet)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 DEFAULT_STEPS = 10_000
 
@@ -116,17 +121,19 @@ class Floor:
                 "dgemm_GFLOPs": self.gemm["float64"], "int8_GOPs": self.gemm["int8"]}
 
 
-def _dram_read_GBps(repeats: int = 5) -> float:
+def _best_cpu_ns(fn, repeats: int) -> int:
+    """Least thread CPU time of ``repeats`` calls (preemption by other processes excluded)."""
+    cpu = np.empty(repeats, np.int64)
+    time_calls(fn, repeats, warmup=2, cpu=cpu)
+    return int(cpu.min())
+
+
+def _dram_read_GBps(repeats: int = 10) -> float:
     big = np.ones(64 * 2**20, np.float32)                 # 256 MB, far beyond the caches
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter_ns()
-        np.dot(big, big)                                   # BLAS sdot: one streaming read
-        best = min(best, time.perf_counter_ns() - t0)
-    return big.nbytes / best
+    return big.nbytes / _best_cpu_ns(lambda: np.dot(big, big), repeats)   # BLAS sdot: one streaming read
 
 
-def _gemm_rate(kind: str, n: int = 512, repeats: int = 5) -> float:
+def _gemm_rate(kind: str, n: int = 512, repeats: int = 20) -> float:
     """Single-thread onnxruntime GEMM (n x n x n) throughput in G(FL)OP/s."""
     import onnxruntime as ort
     from onnx import TensorProto, helper, numpy_helper
@@ -150,8 +157,7 @@ def _gemm_rate(kind: str, n: int = 512, repeats: int = 5) -> float:
     so = ort.SessionOptions()
     so.intra_op_num_threads = 1
     sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
-    ns = time_calls(lambda: sess.run(None, {"a": a}), repeats, warmup=2)
-    return 2 * n**3 / ns.min()
+    return 2 * n**3 / _best_cpu_ns(lambda: sess.run(None, {"a": a}), repeats)
 
 
 def measure_floor() -> Floor:
@@ -402,7 +408,8 @@ def run_benchmark(model, steps: int, ref_steps: int) -> dict:
 
 def machine() -> dict:
     return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-            "load_avg_1min": os.getloadavg()[0], "python": platform.python_version()}
+            "load_avg_1min": os.getloadavg()[0], "python": platform.python_version(),
+            "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")}
 
 
 def format_table(report: dict) -> str:
