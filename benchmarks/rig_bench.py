@@ -89,8 +89,20 @@ def machine(gl: dict | None) -> dict:
     import numpy
     import onnxruntime
     return {"cpu_model": model, "cpus": os.cpu_count(), "gl": gl, "loadavg": os.getloadavg(),
+            "commit": _git_head(),
             "platform": platform.platform(), "python": platform.python_version(),
             "numpy": numpy.__version__, "onnxruntime": onnxruntime.__version__}
+
+
+def _git_head() -> str | None:
+    """The checked-out commit of this source tree (None outside a git checkout)."""
+    import subprocess
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).parent, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return out.stdout.strip() or None
 
 
 def bundle_info() -> dict:
