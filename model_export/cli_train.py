@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
-from model_export.fit import (layer_configs, prepare_training_data, train_baselines,
-                              build_model, train_stack)
+from model_export.fit import (build_model, layer_configs, prepare_training_data,
+                              train_baselines, train_stack)
 from model_export.params import save_model
 from model_export.training import TrainConfig, TrainingInterrupted
 
@@ -77,8 +78,8 @@ def main(argv: list[str]) -> int:
                             {"seed": args.seed, "command": " ".join(["vpigeon", *argv])})
         save_model(args.out, model)
         if not args.no_baselines:
-            static = [c if args.baseline_epochs is None else c.__class__(
-                **{**c.as_dict(), "epochs": args.baseline_epochs}) for c in configs]
+            static = [c if args.baseline_epochs is None else replace(c, epochs=args.baseline_epochs)
+                      for c in configs]
             train_baselines(data, static, args.seed, args.out, args.resume, progress)
     except TrainingInterrupted as exc:
         print(f"interrupted: {exc}", file=sys.stderr)
