@@ -24,7 +24,7 @@ import time
 import moderngl
 import numpy as np
 
-from controller.render.scene import PigeonScene, RenderSettings, make_framebuffer, read_rgb
+from controller.render.scene import PigeonScene, RenderSettings, SceneTarget, make_framebuffer, read_rgb
 from vpigeon.errors import RenderError
 
 
@@ -53,7 +53,7 @@ def egl_available() -> bool:
     return True
 
 
-class HeadlessTarget:
+class HeadlessTarget(SceneTarget):
     """Offscreen ``RenderTarget`` of ``size_px`` = (width, height) pixels.
 
     Parameters
@@ -80,22 +80,6 @@ class HeadlessTarget:
         self.scene = PigeonScene(self.ctx, self.size_px, settings)
         self.samples = samples
         self._closed = False
-
-    def set_camera(self, view: np.ndarray, proj: np.ndarray) -> None:
-        """``view``, ``proj``: (4, 4) float32, column-vector convention."""
-        self.scene.set_camera(view, proj)
-
-    def set_gamma_lut(self, lut: np.ndarray) -> None:
-        """``lut``: (L,) (or (L, 3)) float32 in [0, 1], applied in the fragment shader."""
-        self.scene.set_gamma_lut(lut)
-
-    def draw(self, pos_mm: np.ndarray, rot: np.ndarray, photodiode_on: bool) -> None:
-        """Draw the bird at world segment poses ``pos_mm`` (4, 3), ``rot`` (4, 3, 3)."""
-        self.scene.draw(self._fbo, pos_mm, rot, photodiode_on)
-
-    def draw_blank(self, photodiode_on: bool) -> None:
-        """Background and photodiode patch only."""
-        self.scene.draw_blank(self._fbo, photodiode_on)
 
     def present(self) -> int:
         """Wait until the frame is complete (``ctx.finish()``); return host monotonic ns."""

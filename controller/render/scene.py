@@ -264,3 +264,30 @@ class PigeonScene:
         """Free the GL objects (the context stays)."""
         for obj in (self.vao, self._vbo, self._ibo, self._ubo, self._lut_ubo, self.program):
             obj.release()
+
+
+class SceneTarget:
+    """The drawing half of a ``RenderTarget``, shared by the headless and window targets.
+
+    Subclasses set ``self.scene`` (a :class:`PigeonScene`) and ``self._fbo`` (the
+    framebuffer drawn into) and implement ``present``, ``read_pixels`` and ``close``.
+    """
+
+    scene: PigeonScene
+    _fbo: "moderngl.Framebuffer"
+
+    def set_camera(self, view: np.ndarray, proj: np.ndarray) -> None:
+        """``view``, ``proj``: (4, 4) float32, column-vector convention."""
+        self.scene.set_camera(view, proj)
+
+    def set_gamma_lut(self, lut: np.ndarray) -> None:
+        """``lut``: (L,) (or (L, 3)) float32 in [0, 1], applied in the fragment shader."""
+        self.scene.set_gamma_lut(lut)
+
+    def draw(self, pos_mm: np.ndarray, rot: np.ndarray, photodiode_on: bool) -> None:
+        """Draw the bird at world segment poses ``pos_mm`` (4, 3), ``rot`` (4, 3, 3)."""
+        self.scene.draw(self._fbo, pos_mm, rot, photodiode_on)
+
+    def draw_blank(self, photodiode_on: bool) -> None:
+        """Background and photodiode patch only."""
+        self.scene.draw_blank(self._fbo, photodiode_on)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from controller.render.scene import PigeonScene, RenderSettings, make_framebuffer, read_rgb
+from controller.render.scene import PigeonScene, RenderSettings, SceneTarget, make_framebuffer, read_rgb
 from vpigeon.errors import RenderError
 
 _NO_DISPLAY_HINT = ("run on the rig's X session (set DISPLAY), or under Xvfb for tests "
@@ -112,7 +112,7 @@ def select_monitor(monitors: list[MonitorInfo], choice: int | str) -> MonitorInf
                       hint="set display.monitor to a listed name or index")
 
 
-class WindowTarget:
+class WindowTarget(SceneTarget):
     """Fullscreen ``RenderTarget`` on a monitor, locked to vsync.
 
     Parameters
@@ -167,22 +167,6 @@ class WindowTarget:
         glfw.swap_interval(1)
         glfw.set_input_mode(window, glfw.CURSOR, glfw.CURSOR_HIDDEN)
         return window
-
-    def set_camera(self, view: np.ndarray, proj: np.ndarray) -> None:
-        """``view``, ``proj``: (4, 4) float32, column-vector convention."""
-        self.scene.set_camera(view, proj)
-
-    def set_gamma_lut(self, lut: np.ndarray) -> None:
-        """``lut``: (L,) (or (L, 3)) float32 in [0, 1], applied in the fragment shader."""
-        self.scene.set_gamma_lut(lut)
-
-    def draw(self, pos_mm: np.ndarray, rot: np.ndarray, photodiode_on: bool) -> None:
-        """Draw the bird at world segment poses ``pos_mm`` (4, 3), ``rot`` (4, 3, 3)."""
-        self.scene.draw(self._fbo, pos_mm, rot, photodiode_on)
-
-    def draw_blank(self, photodiode_on: bool) -> None:
-        """Background and photodiode patch only."""
-        self.scene.draw_blank(self._fbo, photodiode_on)
 
     def present(self) -> int:
         """Blit (MSAA resolve) to the window, swap (vsync), wait for the GPU; return host ns."""
