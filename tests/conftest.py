@@ -8,8 +8,10 @@ fails, because ``.ci/run`` is supposed to have installed it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -46,6 +48,23 @@ def require_egl() -> None:
 
     require("Mesa EGL (headless OpenGL 3.3)", egl_available(),
             "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri")
+
+
+@contextlib.contextmanager
+def run_xvfb(screen: str = "640x480x24"):
+    """Start Xvfb (skip locally / fail in CI when missing) and yield its ``DISPLAY`` (":N")."""
+    xvfb = require_program("Xvfb", "apt-get install -y xvfb")
+    proc = subprocess.Popen([xvfb, "-displayfd", "1", "-screen", "0", screen, "-nolisten", "tcp"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    number = proc.stdout.readline().decode().strip()
+    if not number:
+        proc.kill()
+        pytest.fail("Xvfb did not report its display number")
+    try:
+        yield f":{number}"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
 
 
 @pytest.fixture

@@ -8,23 +8,15 @@ import sys
 
 import pytest
 
-from conftest import require_program
+from conftest import run_xvfb
 from controller.session_read import read_frames, read_meta
 from test_daemon_helpers import ROOT, rig_bundle, write_config  # noqa: F401
 
 
 @pytest.fixture(scope="module")
 def xvfb_display():
-    xvfb = require_program("Xvfb", "apt-get install -y xvfb")
-    proc = subprocess.Popen([xvfb, "-displayfd", "1", "-screen", "0", "320x240x24", "-nolisten", "tcp"],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
-    number = proc.stdout.readline().decode().strip()
-    if not number:
-        proc.kill()
-        pytest.fail("Xvfb did not report its display number")
-    yield f":{number}"
-    proc.terminate()
-    proc.wait(timeout=10)
+    with run_xvfb("320x240x24") as display:
+        yield display
 
 
 def test_window_daemon_runs_a_session(tmp_path, rig_bundle, xvfb_display):

@@ -11,7 +11,7 @@ import textwrap
 import pytest
 
 from controller.render.window import MonitorInfo, select_monitor
-from conftest import require_program
+from conftest import run_xvfb
 from vpigeon.errors import RenderError
 
 MONITORS = [MonitorInfo(0, "DP-1 Dell", (1920, 1080), 144, (530, 300), (0, 0)),
@@ -21,16 +21,8 @@ MONITORS = [MonitorInfo(0, "DP-1 Dell", (1920, 1080), 144, (530, 300), (0, 0)),
 
 @pytest.fixture(scope="module")
 def xvfb_display():
-    xvfb = require_program("Xvfb", "apt-get install -y xvfb")
-    proc = subprocess.Popen([xvfb, "-displayfd", "1", "-screen", "0", "640x480x24", "-nolisten",
-                             "tcp"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
-    number = proc.stdout.readline().decode().strip()
-    if not number:
-        proc.kill()
-        pytest.fail("Xvfb did not report its display number")
-    yield f":{number}"
-    proc.terminate()
-    proc.wait(timeout=10)
+    with run_xvfb("640x480x24") as display:
+        yield display
 
 
 def test_select_monitor_by_index_name_and_substring():
