@@ -15,6 +15,12 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from tqdm import tqdm
+
+# tqdm's monitor thread (started by progress bars in the training tests) wakes every
+# 10 s and allocates; the tracemalloc-based no-allocation tests see every thread, and a
+# full-suite run once caught a 2.1 kB transient from it. Tests never need the monitor.
+tqdm.monitor_interval = 0
 
 DATA_DIR = Path(__file__).parent / "data"
 SAMPLE_BVH = DATA_DIR / "blender-rig-walk-24fps.bvh"
