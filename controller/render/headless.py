@@ -24,7 +24,7 @@ import time
 import moderngl
 import numpy as np
 
-from controller.render.scene import PigeonScene, RenderSettings, SceneTarget, make_framebuffer, read_rgb
+from controller.render.scene import PigeonScene, RenderSettings, SceneTarget, make_framebuffer
 from vpigeon.errors import RenderError
 
 
@@ -85,12 +85,6 @@ class HeadlessTarget(SceneTarget):
         """Wait until the frame is complete (``ctx.finish()``); return host monotonic ns."""
         self.ctx.finish()
         return self._clock.now_ns()
-
-    def read_pixels(self) -> np.ndarray:
-        """The last frame as (H, W, 3) uint8, top row first (allocates; on request only)."""
-        if self._resolved is not self._fbo:
-            self.ctx.copy_framebuffer(self._resolved, self._fbo)
-        return read_rgb(self._resolved, self.size_px)
 
     def close(self) -> None:
         """Release the GL objects and the context (idempotent)."""

@@ -269,12 +269,22 @@ class PigeonScene:
 class SceneTarget:
     """The drawing half of a ``RenderTarget``, shared by the headless and window targets.
 
-    Subclasses set ``self.scene`` (a :class:`PigeonScene`) and ``self._fbo`` (the
-    framebuffer drawn into) and implement ``present``, ``read_pixels`` and ``close``.
+    Subclasses set ``self.ctx``, ``self.size_px``, ``self.scene`` (a :class:`PigeonScene`),
+    ``self._fbo`` (the framebuffer drawn into) and ``self._resolved`` (``_fbo`` itself, or
+    its single-sample copy under MSAA) and implement ``present`` and ``close``.
     """
 
+    ctx: "moderngl.Context"
+    size_px: tuple[int, int]
     scene: PigeonScene
     _fbo: "moderngl.Framebuffer"
+    _resolved: "moderngl.Framebuffer"
+
+    def read_pixels(self) -> np.ndarray:
+        """The last drawn frame as (H, W, 3) uint8, top row first (allocates; on request only)."""
+        if self._resolved is not self._fbo:
+            self.ctx.copy_framebuffer(self._resolved, self._fbo)
+        return read_rgb(self._resolved, self.size_px)
 
     def set_camera(self, view: np.ndarray, proj: np.ndarray) -> None:
         """``view``, ``proj``: (4, 4) float32, column-vector convention."""

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from controller.render.scene import PigeonScene, RenderSettings, SceneTarget, make_framebuffer, read_rgb
+from controller.render.scene import PigeonScene, RenderSettings, SceneTarget, make_framebuffer
 from vpigeon.errors import RenderError
 
 _NO_DISPLAY_HINT = ("run on the rig's X session (set DISPLAY), or under Xvfb for tests "
@@ -181,12 +181,6 @@ class WindowTarget(SceneTarget):
     def should_close(self) -> bool:
         """True once the window manager asked the window to close."""
         return bool(self._glfw.window_should_close(self._window))
-
-    def read_pixels(self) -> np.ndarray:
-        """The last drawn frame as (H, W, 3) uint8, top row first (allocates; on request)."""
-        if self._resolved is not self._fbo:
-            self.ctx.copy_framebuffer(self._resolved, self._fbo)
-        return read_rgb(self._resolved, self.size_px)
 
     def close(self) -> None:
         """Destroy the window and its context (idempotent)."""
