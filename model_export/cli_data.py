@@ -27,12 +27,8 @@ def _synth_parser() -> argparse.ArgumentParser:
 def _convert_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vpigeon convert", description="Convert BVH, C3D or a container to a container.")
     ap.add_argument("input", help="input file (.bvh, .c3d or .npz)")
-    group = ap.add_mutually_exclusive_group()
-    group.add_argument("--segments", help="BVH joints: body=Hips,head=Head,left_foot=LeftFoot,right_foot=RightFoot")
-    group.add_argument("--markers", help="C3D markers, >= 3 per segment (origin, +x, +y side, ...): body=A+B+C,...")
+    _add_source_options(ap)
     ap.add_argument("--fps", type=float, help="resample to this frame rate")
-    ap.add_argument("--bvh-units", default="m", choices=("m", "cm", "mm", "in"), help="BVH length unit (default m)")
-    ap.add_argument("--bvh-up", default="y", choices=("y", "z"), help="BVH up axis (default y)")
     ap.add_argument("--out", required=True, help="container to write (.npz)")
     return ap
 
@@ -40,12 +36,17 @@ def _convert_parser() -> argparse.ArgumentParser:
 def _info_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vpigeon info", description="Summarise a mocap file.")
     ap.add_argument("file", help=".npz container, or .bvh/.c3d with --segments/--markers")
-    group = ap.add_mutually_exclusive_group()
-    group.add_argument("--segments", help="BVH segment map")
-    group.add_argument("--markers", help="C3D marker map")
-    ap.add_argument("--bvh-units", default="m", choices=("m", "cm", "mm", "in"))
-    ap.add_argument("--bvh-up", default="y", choices=("y", "z"))
+    _add_source_options(ap)
     return ap
+
+
+def _add_source_options(ap: argparse.ArgumentParser) -> None:
+    """The options that say how to read a BVH or C3D file (shared by convert and info)."""
+    group = ap.add_mutually_exclusive_group()
+    group.add_argument("--segments", help="BVH joints: body=Hips,head=Head,left_foot=LeftFoot,right_foot=RightFoot")
+    group.add_argument("--markers", help="C3D markers, >= 3 per segment (origin, +x, +y side, ...): body=A+B+C,...")
+    ap.add_argument("--bvh-units", default="m", choices=("m", "cm", "mm", "in"), help="BVH length unit (default m)")
+    ap.add_argument("--bvh-up", default="y", choices=("y", "z"), help="BVH up axis (default y)")
 
 
 def _check_out(path: str) -> Path:
