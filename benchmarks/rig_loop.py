@@ -1,8 +1,8 @@
 """Run the real rig loop for a benchmark: daemon parts, session log on, probes attached.
 
 :func:`run_rig` opens the parts the way ``vpigeon run`` does
-(:func:`controller.daemon.open_model`, ``open_target``, ``open_device``,
-:class:`controller.daemon.SessionFactory`, :class:`controller.loop.RigLoop`),
+(:func:`controller.parts.open_model`, ``open_target``, ``open_device``,
+:class:`controller.session_factory.SessionFactory`, :class:`controller.loop.RigLoop`),
 starts one session for the configured duration and runs the loop in the
 calling thread until the session ends. The per-slot timestamps are read back
 from the session log; the probes (:mod:`benchmarks.probes`) add the model
@@ -22,7 +22,8 @@ import numpy as np
 from benchmarks.probes import MemorySampler, TimedModel, TimedRing, peak_rss_bytes
 from controller import config as rig_config
 from controller.clock import MonotonicClock
-from controller.daemon import SessionFactory, open_device, open_model, open_target
+from controller.parts import open_device, open_model, open_target
+from controller.session_factory import SessionFactory
 from controller.loop import RigLoop
 from controller.realtime import enter_realtime, leave_realtime
 from controller.session_read import read_frames

@@ -41,7 +41,7 @@ def host_to_device_us(sync):
 def _open_target(ctx: CalibrationContext):
     """The rig's own render target and clock for this config (headless or window)."""
     from controller.clock import MonotonicClock, VsyncClock
-    from controller.daemon import open_target
+    from controller.parts import open_target
 
     window = ctx.cfg.display.target == "window"
     clock = VsyncClock() if window else MonotonicClock(ctx.cfg.loop.spin_us * 1000)

@@ -10,214 +10,23 @@ is sent and the process exits 0.
 
 from __future__ import annotations
 
-import datetime
-import hashlib
 import logging
-import platform
 import signal
-import socket
-import sqlite3
 import sys
 import threading
 import time
-from pathlib import Path
 
-import numpy as np
-
-from controller.arena import Arena
 from controller.clock import MonotonicClock, VsyncClock
 from controller.config import RigConfig
 from controller.control import ControlServer
-from controller.loop import RigLoop, SessionRun
-from controller.modes import ContentEngine
+from controller.loop import RigLoop
+from controller.parts import apply_calibration, open_device, open_model, open_target
 from controller.realtime import enter_realtime, leave_realtime
-from controller.records import FrameRing
-from controller.schedule import FrameSchedule
 from controller.sdnotify import SdNotifier
-from controller.trial import load_trial
-from vpigeon import __version__
-from vpigeon.errors import ConfigError, DeviceError, SessionError, VPigeonError
+from controller.session_factory import SessionFactory
+from vpigeon.errors import VPigeonError
 
 logger = logging.getLogger(__name__)
-
-
-def bundle_hashes(bundle_dir: Path) -> dict[str, str]:
-    """sha256 of every file in the bundle directory (session metadata)."""
-    out = {}
-    for path in sorted(Path(bundle_dir).rglob("*")):
-        if path.is_file():
-            out[str(path.relative_to(bundle_dir))] = hashlib.sha256(path.read_bytes()).hexdigest()
-    return out
-
-
-def versions() -> dict[str, str]:
-    import onnxruntime
-    return {"vpigeon": __version__, "python": platform.python_version(),
-            "numpy": np.__version__, "onnxruntime": onnxruntime.__version__}
-
-
-class SessionFactory:
-    """Builds a :class:`SessionRun` per ``start`` (``RigLoop.open_session``).
-
-    Parameters
-    ----------
-    cfg : RigConfig
-    model : RuntimeModel (or any FrameModel with ``fps`` and ``order``)
-    device : SyncDevice (its ``drain_acks``/``drain_photodiode`` feed the log)
-    calibration : dict
-        JSON-ready calibration summary for the metadata.
-    with_log : bool
-        False runs without a session file (tests of the loop alone).
-    """
-
-    def __init__(self, cfg: RigConfig, model, device, calibration: dict | None = None,
-                 with_log: bool = True, extra_meta: dict | None = None):
-        self.cfg, self.model, self.device = cfg, model, device
-        self.calibration = calibration or {}
-        self.with_log = with_log
-        self.extra_meta = extra_meta or {}
-        self.model_fps = cfg.model.fps or float(model.fps)
-        self.order = int(model.order)
-
-    def resolve_mode(self, args: dict):
-        """``(mode, seed, trial)`` from a start/mode request, validated."""
-        mode = args.get("mode", self.cfg.session.mode)
-        if mode not in ("generate", "playback", "hold", "blank"):
-            raise ConfigError(f"mode {mode!r} is not one of generate, playback, hold, blank",
-                              hint="use e.g. `vpigeon ctl mode generate --seed 7`")
-        seed = int(args.get("seed", self.cfg.session.seed))
-        trial = None
-        if mode == "playback":
-            path = args.get("trial") or self.cfg.session.trial
-            if not path:
-                raise ConfigError("playback needs a trial (session.trial or --trial FILE)",
-                                  hint="pass --trial FILE.npz (convert BVH/C3D with `vpigeon convert`)")
-            trial = load_trial(path)
-            if abs(trial.fps - self.model_fps) > 1e-6:
-                raise ConfigError(f"{path}: trial fps {trial.fps:g} differs from the model's "
-                                  f"{self.model_fps:g}", hint="resample it with `vpigeon convert "
-                                  f"--fps {self.model_fps:g}`")
-        return mode, seed, trial
-
-    def engine(self) -> ContentEngine:
-        arena = Arena(self.cfg.arena, self.model_fps)
-        return ContentEngine(self.model, self.order, arena, self.model_fps,
-                             self.cfg.display.refresh_hz)
-
-    def __call__(self, args: dict, now_ns: int) -> SessionRun:
-        mode, seed, trial = self.resolve_mode(args)
-        cfg = self.cfg
-        schedule = FrameSchedule(now_ns, cfg.display.refresh_hz, cfg.loop.drop_threshold)
-        engine = self.engine()
-        engine.set_mode(mode, seed, trial)
-        ring = FrameRing(cfg.loop.ring_records)
-        seconds = args.get("seconds")
-        stop_at = int(round(float(seconds) * cfg.display.refresh_hz)) if seconds else None
-        run = SessionRun(engine=engine, ring=ring, schedule=schedule, stop_at=stop_at)
-        if self.with_log:
-            run.log = self._open_log(args, mode, seed, schedule, ring)
-            run.info["path"] = str(run.log.path)
-            run.log.event("session_start", 0, {"mode": mode, "seed": seed})
-            run.log.event("mode", 0, {"mode": mode, "seed": seed, "trial": args.get("trial")
-                                      or (str(cfg.session.trial) if mode == "playback" else None),
-                                      "model_step": 0})
-        return run
-
-    def _display_latency_ms(self) -> float:
-        """Expected present-to-photodiode delay: the config's, else the calibration's, else 0."""
-        return self.cfg.sync.display_latency_ms or self.calibration.get("display_latency_ms", 0.0)
-
-    def _open_log(self, args, mode, seed, schedule, ring):
-        from controller.session_log import SessionLog
-        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-        path = Path(args.get("path") or self.cfg.session.log_dir / f"session-{stamp}.sqlite")
-        meta = {"format": "vpigeon-session", "version": 1, "config": self.cfg.as_dict(),
-                "bundle": str(self.cfg.model.bundle), "bundle_hashes": bundle_hashes(self.cfg.model.bundle),
-                "seed": seed, "mode": mode, "calibration": self.calibration, "versions": versions(),
-                "host": {"hostname": socket.gethostname(), "platform": platform.platform()},
-                "started_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-                "t0_ns": schedule.t0_ns, "period_ns": schedule.period_ns,
-                "display_hz": self.cfg.display.refresh_hz, "model_fps": self.model_fps,
-                "order": self.order, **self.extra_meta}
-        try:
-            return SessionLog(path, ring, meta, self.cfg.session.flush_interval_s,
-                              sync_source=self.device,
-                              display_latency_ns=int(self._display_latency_ms() * 1e6),
-                              period_ns=schedule.period_ns).start()
-        except (OSError, sqlite3.Error) as exc:
-            raise SessionError(f"cannot create the session log {path} ({exc})",
-                               hint="make session.log_dir in the rig config a writable directory") from None
-
-
-def open_model(cfg: RigConfig):
-    from controller.runtime_model import RuntimeModel
-    return RuntimeModel.load(cfg.model.bundle, threads=cfg.model.threads)
-
-
-def open_target(cfg: RigConfig, clock):
-    from controller.render.scene import RenderSettings
-    r = cfg.render
-    settings = RenderSettings(background_rgb=tuple(r.background), photodiode_corner=r.photodiode_corner,
-                              photodiode_size_px=r.photodiode_size_px, samples=r.samples)
-    size = (cfg.display.width_px, cfg.display.height_px)
-    if cfg.display.target == "headless":
-        from controller.render.headless import HeadlessTarget
-        return HeadlessTarget(size, settings, clock=clock)
-    from controller.render.window import WindowTarget
-    monitor = cfg.display.monitor
-    target = WindowTarget(monitor=int(monitor) if monitor.isdigit() else (monitor or 0),
-                          settings=settings, clock=clock)
-    reported = getattr(target, "refresh_hz", None)
-    if reported and abs(reported - cfg.display.refresh_hz) > 0.5:
-        logger.warning("monitor %s reports %.3f Hz but display.refresh_hz is %.3f Hz; the schedule "
-                       "uses the config value", getattr(target.monitor, "name", monitor), reported,
-                       cfg.display.refresh_hz)
-    return target
-
-
-def open_device(cfg: RigConfig):
-    try:
-        from firmware_bridge.host import SyncClient
-    except ImportError as exc:
-        raise DeviceError(f"sync device {cfg.sync.url}: firmware_bridge.host is unavailable ({exc})",
-                          hint="reinstall vpigeon (`pip install -e .`)") from None
-    return SyncClient(cfg.sync.url).open(timeout_s=cfg.sync.connect_timeout_s)
-
-
-def apply_calibration(cfg: RigConfig, target) -> dict:
-    """Load the calibration for this display (if configured) into the target.
-
-    Returns the JSON-ready calibration record for the session metadata (with
-    ``display_latency_ms``, the median photodiode-minus-present latency, when
-    the file has a latency section; the photodiode join then uses it unless
-    ``sync.display_latency_ms`` is set).
-    """
-    cal = cfg.calibration
-    if cal.file is None:
-        return {}
-    from calibration.calfile import load_for_display
-    monitor = getattr(getattr(target, "monitor", None), "name", None) or cfg.display.monitor
-    c = load_for_display(cal.file, monitor, target.size_px, allow_mismatch=cal.allow_mismatch)
-    if c.view is not None and c.proj is not None:
-        target.set_camera(np.asarray(c.view, np.float32), np.asarray(c.proj, np.float32))
-    target.set_gamma_lut(np.asarray(c.gamma_lut, np.float32))
-    out = {"file": str(cal.file), "sha256": hashlib.sha256(Path(cal.file).read_bytes()).hexdigest(),
-           "matches_display": bool(c.matches_display), "record": _plain(c.record)}
-    present = getattr(c.latency, "edge_minus_present_us", None) if c.latency is not None else None
-    if present is not None and getattr(present, "median", None) is not None:
-        out["display_latency_ms"] = float(present.median) / 1000.0
-    return out
-
-
-def _plain(value):
-    if value is None or isinstance(value, (int, float, str, bool)):
-        return value
-    if hasattr(value, "__dataclass_fields__"):
-        import dataclasses
-        return {k: _plain(v) for k, v in dataclasses.asdict(value).items()}
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    return str(value)
 
 
 class Daemon:

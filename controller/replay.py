@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from controller import config as rig_config
-from controller.daemon import SessionFactory, bundle_hashes
+from controller.session_factory import SessionFactory, bundle_hashes
 from controller.session_read import read_events, read_frames, read_meta
 from vpigeon.errors import SessionError
 

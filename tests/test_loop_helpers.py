@@ -106,7 +106,7 @@ def make_rig(table=None, model=None, clock=None, with_log=False, tmp_path=None):
     """
     from controller import config
     from controller.clock import FakeClock
-    from controller.daemon import SessionFactory
+    from controller.session_factory import SessionFactory
     from controller.loop import RigLoop
 
     table = table or {}

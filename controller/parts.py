@@ -1,0 +1,90 @@
+"""Opening the rig's parts from its config: runtime model, render target, sync device, calibration.
+
+Shared by the daemon, the benchmarks and ``vpigeon calibrate`` (which opens
+the rig's own target without the daemon). Each failure raises a
+:class:`vpigeon.errors.VPigeonError` that says what to do.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from controller.config import RigConfig
+from vpigeon.errors import DeviceError
+
+logger = logging.getLogger(__name__)
+
+
+def open_model(cfg: RigConfig):
+    from controller.runtime_model import RuntimeModel
+    return RuntimeModel.load(cfg.model.bundle, threads=cfg.model.threads)
+
+
+def open_target(cfg: RigConfig, clock):
+    from controller.render.scene import RenderSettings
+    r = cfg.render
+    settings = RenderSettings(background_rgb=tuple(r.background), photodiode_corner=r.photodiode_corner,
+                              photodiode_size_px=r.photodiode_size_px, samples=r.samples)
+    size = (cfg.display.width_px, cfg.display.height_px)
+    if cfg.display.target == "headless":
+        from controller.render.headless import HeadlessTarget
+        return HeadlessTarget(size, settings, clock=clock)
+    from controller.render.window import WindowTarget
+    monitor = cfg.display.monitor
+    target = WindowTarget(monitor=int(monitor) if monitor.isdigit() else (monitor or 0),
+                          settings=settings, clock=clock)
+    reported = getattr(target, "refresh_hz", None)
+    if reported and abs(reported - cfg.display.refresh_hz) > 0.5:
+        logger.warning("monitor %s reports %.3f Hz but display.refresh_hz is %.3f Hz; the schedule "
+                       "uses the config value", getattr(target.monitor, "name", monitor), reported,
+                       cfg.display.refresh_hz)
+    return target
+
+
+def open_device(cfg: RigConfig):
+    try:
+        from firmware_bridge.host import SyncClient
+    except ImportError as exc:
+        raise DeviceError(f"sync device {cfg.sync.url}: firmware_bridge.host is unavailable ({exc})",
+                          hint="reinstall vpigeon (`pip install -e .`)") from None
+    return SyncClient(cfg.sync.url).open(timeout_s=cfg.sync.connect_timeout_s)
+
+
+def apply_calibration(cfg: RigConfig, target) -> dict:
+    """Load the calibration for this display (if configured) into the target.
+
+    Returns the JSON-ready calibration record for the session metadata (with
+    ``display_latency_ms``, the median photodiode-minus-present latency, when
+    the file has a latency section; the photodiode join then uses it unless
+    ``sync.display_latency_ms`` is set).
+    """
+    cal = cfg.calibration
+    if cal.file is None:
+        return {}
+    from calibration.calfile import load_for_display
+    monitor = getattr(getattr(target, "monitor", None), "name", None) or cfg.display.monitor
+    c = load_for_display(cal.file, monitor, target.size_px, allow_mismatch=cal.allow_mismatch)
+    if c.view is not None and c.proj is not None:
+        target.set_camera(np.asarray(c.view, np.float32), np.asarray(c.proj, np.float32))
+    target.set_gamma_lut(np.asarray(c.gamma_lut, np.float32))
+    out = {"file": str(cal.file), "sha256": hashlib.sha256(Path(cal.file).read_bytes()).hexdigest(),
+           "matches_display": bool(c.matches_display), "record": _plain(c.record)}
+    present = getattr(c.latency, "edge_minus_present_us", None) if c.latency is not None else None
+    if present is not None and getattr(present, "median", None) is not None:
+        out["display_latency_ms"] = float(present.median) / 1000.0
+    return out
+
+
+def _plain(value):
+    if value is None or isinstance(value, (int, float, str, bool)):
+        return value
+    if hasattr(value, "__dataclass_fields__"):
+        import dataclasses
+        return {k: _plain(v) for k, v in dataclasses.asdict(value).items()}
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return str(value)
