@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from controller.records import MODE_LABELS
 from vpigeon.errors import ConfigError
 
 if sys.version_info >= (3, 11):
@@ -26,7 +27,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 DEFAULT_BUNDLE = Path(__file__).parent / "default_bundle"
-MODES = ("generate", "playback", "hold", "blank")
+MODES = MODE_LABELS  # the one list of modes (controller.records.Mode)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,14 +86,19 @@ class LoopConfig:
     drop_threshold: float = 0.5  # fraction of a period
     spin_us: int = 300
     ring_records: int = 8192
+    render_ahead: int = 2  # frames rendered ahead (K); 0 = the serial loop (baseline)
+    content_ahead: int = 16  # slots of content kept computed ahead of the schedule (> render_ahead)
+    content_ring: int = 512  # content ring size (slots): how far the content may run ahead of a stalled loop
+    content: str = "process"  # "process" (own process and GIL) or "inline" (the loop thread)
 
 
 @dataclasses.dataclass(frozen=True)
 class RealtimeConfig:
-    fifo_priority: int = 0
+    fifo_priority: int = 0  # SCHED_FIFO priority of the loop thread; the other roles get less
     cpu: int = -1
     mlockall: bool = False
     gc_freeze: bool = True
+    switch_interval_us: int = 500  # sys.setswitchinterval: how long another thread may hold the GIL
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,6 +158,11 @@ _CHECKS = {
     "loop.drop_threshold": lambda v: 0 < v <= 1,
     "loop.spin_us": lambda v: 0 <= v <= 10_000,
     "loop.ring_records": lambda v: 64 <= v <= 1_000_000,
+    "loop.render_ahead": lambda v: 0 <= v <= 8,
+    "loop.content_ahead": lambda v: 2 <= v <= 1024,
+    "loop.content_ring": lambda v: 16 <= v <= 65536,
+    "loop.content": lambda v: v in ("process", "inline"),
+    "realtime.switch_interval_us": lambda v: 50 <= v <= 100_000,
     "realtime.fifo_priority": lambda v: 0 <= v <= 99,
     "realtime.cpu": lambda v: v >= -1,
 }

@@ -20,7 +20,7 @@ from controller.clock import MonotonicClock, VsyncClock
 from controller.config import RigConfig
 from controller.control import ControlServer
 from controller.loop import RigLoop
-from controller.parts import apply_calibration, open_device, open_model, open_target
+from controller.parts import apply_calibration, open_content, open_device, open_target
 from controller.realtime import enter_realtime, leave_realtime
 from controller.sdnotify import SdNotifier
 from controller.session_factory import SessionFactory
@@ -57,14 +57,18 @@ class Daemon:
         period_ns = int(1e9 / cfg.display.refresh_hz)
         clock = (VsyncClock(lead_ns=3 * period_ns // 4, spin_ns=spin_ns) if cfg.display.target == "window"
                  else MonotonicClock(spin_ns))
-        model = open_model(cfg)
+        model, content = open_content(cfg, clock)  # first: the content process forks no threads
+        if content is not None:
+            self.parts.append(content)
         target = open_target(cfg, clock)
         self.parts.append(target)
         calibration = apply_calibration(cfg, target)
         device = open_device(cfg)
         self.parts.append(device)
         self.device = device
-        factory = SessionFactory(cfg, model, device, calibration)
+        factory = SessionFactory(cfg, model, device, calibration, content=content)
+        if content is not None and getattr(content, "engine_factory", True) is None:
+            content.engine_factory = factory.engine  # inline content: engines built here
         self.factory = factory
         self.loop = RigLoop(clock, target, device, factory, factory.resolve_mode, self.notifier)
         try:
@@ -81,8 +85,8 @@ class Daemon:
         except BaseException:
             self._close()
             raise
-        rt = enter_realtime(self.cfg.realtime.fifo_priority, self.cfg.realtime.cpu,
-                            self.cfg.realtime.mlockall, self.cfg.realtime.gc_freeze)
+        r = self.cfg.realtime
+        rt = enter_realtime(r.fifo_priority, r.cpu, r.mlockall, r.gc_freeze, r.switch_interval_us)
         self.factory.extra_meta["realtime"] = rt.as_dict()
         restore = self._install_signals()
         status = threading.Thread(target=self._status_loop, name="vpigeon-status", daemon=True)
@@ -142,8 +146,8 @@ class Daemon:
 
     def _close(self) -> None:
         self._status_stop.set()
-        if self.loop is not None and self.loop.run_ is not None:  # a fault mid-session
-            self.loop._close_session("fault")
+        if self.loop is not None:  # a fault mid-session
+            self.loop.close_after_fault()
         if self.control is not None:
             self.control.close()
         for part in reversed(self.parts):  # device first: STOP, outputs low

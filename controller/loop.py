@@ -1,60 +1,67 @@
 """The deterministic rig loop: an explicit state machine over display slots.
 
-States and commands are data (:data:`TRANSITIONS`); each command has a handler
-``_cmd_<name>``. ``idle`` -> ``start`` -> ``running``; ``running`` accepts
-``mode`` and ``stall`` (an injected stall, for tests and the watchdog check);
-``stop`` goes through ``stopping`` (log flushed and closed) back to ``idle``;
-``shutdown`` ends :meth:`RigLoop.run` from any state.
+States are :class:`LoopState`; commands move between them by
+:data:`TRANSITIONS`, which names the transient state a command passes
+through (``starting`` while a session opens, ``stopping`` while its log is
+flushed and closed) and the state it ends in. Each command has a handler
+``_cmd_<name>``; a handler that fails leaves the loop in the state it was
+in (a failed ``start`` is back in ``idle``, a failed ``mode`` keeps the
+session running in its previous mode) and replies ``ok: false`` with the
+error and a hint -- no command can end the loop except ``shutdown``.
 
-One display slot ``k`` of a running session (:meth:`RigLoop._run_slot`):
+A running session advances one display slot per :meth:`RigLoop.step`
+through its stepper, chosen by ``loop.render_ahead`` (K):
 
-0. if slot k is already missed (``schedule.is_missed``), it and every later
-   slot missed at that same instant are dropped as one batch (one decision
-   from one timestamp, logged as their ``started_ns``): their content is
-   computed and logged with ``dropped = 1``, nothing is drawn, presented or
-   pulsed (skip policy, :mod:`controller.schedule`). The slot right after a
-   batch is always shown, late if computing the batch took long, so a model
-   that cannot catch up cannot freeze the display in a spiral of drops;
-1. wait for the deadline ``t0 + k T``; then the model step(s) for the current
-   mode and the world pose (:class:`controller.modes.ContentEngine`);
-2. render and present; the photodiode patch alternates every presented frame;
-3. ``device.send_pulse(k)`` (and the sim device's ``on_present`` hook);
-4. the record goes into the preallocated :class:`controller.records.FrameRing`;
-5. the next slot's model step is computed ahead (``prepare_generate``) while
-   the loop waits for the next deadline; then the watchdog heartbeat
-   (sd_notify ``WATCHDOG=1`` when due).
+- K = 0, :class:`controller.slot_serial.SerialStepper`: the first-wave serial
+  loop (wake, model step, draw, wait for the frame, present, pulse, log),
+  kept as the benchmark's baseline;
+- K >= 1, :class:`controller.slot_pipelined.PipelinedStepper`: the content
+  process computes poses ahead into a shared ring, frames are rendered up to K
+  slots ahead into a ring of framebuffers, and at each deadline the loop only
+  presents a finished frame, draws the photodiode patch and pulses.
 
-Steady state allocates nothing that outlives a slot (tests/test_loop_alloc.py).
+Mode changes and stalls are applied at a slot the loop logs, so
+:mod:`controller.replay` regenerates every frame bit for bit. Steady state
+allocates nothing that outlives a slot (tests/test_loop_alloc.py).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import gc
 import logging
 import queue
 from typing import Any, Callable
 
-from controller.modes import ContentEngine
 from controller.realtime import controlled_collect
-from controller.records import (COL_DROPPED, COL_FRAME, COL_MODE, COL_MODEL_FRAME, COL_PATCH,
-                                COL_POSE_READY, COL_PRESENTED, COL_PULSE, COL_RENDER_DONE,
-                                COL_SCHEDULED, COL_STARTED, MODE_CODES, NO_TIME, FrameRing)
+from controller.records import MODE_NAMES, FrameRing
 from controller.schedule import FrameSchedule
 from vpigeon.errors import VPigeonError
 
 logger = logging.getLogger(__name__)
 
-#: (state, command) -> next state
-TRANSITIONS: dict[tuple[str, str], str] = {
-    ("idle", "start"): "running",
-    ("idle", "shutdown"): "shutdown",
-    ("running", "mode"): "running",
-    ("running", "stall"): "running",
-    ("running", "stop"): "idle",
-    ("running", "shutdown"): "shutdown",
+
+class LoopState(str, enum.Enum):
+    """The loop's states (a ``str`` enum: ``LoopState.IDLE == "idle"``)."""
+
+    IDLE = "idle"
+    STARTING = "starting"  # transient: a session is being opened
+    RUNNING = "running"
+    STOPPING = "stopping"  # transient: the session log is flushed and closed
+    SHUTDOWN = "shutdown"
+
+
+S = LoopState
+#: (state, command) -> (transient state or None, final state)
+TRANSITIONS: dict[tuple[LoopState, str], tuple[LoopState | None, LoopState]] = {
+    (S.IDLE, "start"): (S.STARTING, S.RUNNING),
+    (S.IDLE, "shutdown"): (None, S.SHUTDOWN),
+    (S.RUNNING, "mode"): (None, S.RUNNING),
+    (S.RUNNING, "stall"): (None, S.RUNNING),
+    (S.RUNNING, "stop"): (S.STOPPING, S.IDLE),
+    (S.RUNNING, "shutdown"): (S.STOPPING, S.SHUTDOWN),
 }
-STATES = ("idle", "running", "stopping", "shutdown")
 _IDLE_POLL_NS = 5_000_000
 _COLLECT_EVERY_POLLS = 200  # ~1 s of idle
 
@@ -68,13 +75,27 @@ class Command:
     reply: Callable[[dict], None] | None = None
 
 
+class Pending:
+    """Returned by a handler whose result arrives later (a mode change in the content process)."""
+
+    def __init__(self, request_id: int):
+        self.request_id = request_id
+
+
 @dataclasses.dataclass
 class SessionRun:
-    """State of one running session (built by the daemon's session factory)."""
+    """State of one running session (built by the daemon's session factory).
 
-    engine: ContentEngine
+    Exactly one of ``engine`` (serial loop, K = 0) and ``content`` (render-ahead
+    pipeline: :class:`controller.content_ring.InlineContent` or
+    :class:`controller.content_proc.ContentProcess`) is set.
+    """
+
     ring: FrameRing
     schedule: FrameSchedule
+    engine: Any = None  # ContentEngine (serial)
+    content: Any = None  # content source (pipelined)
+    render_ahead: int = 0
     log: Any = None  # SessionLog or None
     stop_at: int | None = None  # first slot not to run (--seconds)
     k: int = 0
@@ -86,6 +107,8 @@ class SessionRun:
     info: dict = dataclasses.field(default_factory=dict)
     lead_slots: int = 3  # slot 0 is due this many periods after the session is ready
     after_drop: bool = False  # the next slot follows a drop batch: show it even if late
+    mode: int = 0  # Mode code of the latest slot shown or dropped
+    start_args: dict = dataclasses.field(default_factory=dict)
 
     def begin(self, now_ns: int) -> None:
         """Anchor the schedule: slot 0 at ``now_ns`` + ``lead_slots`` periods (once, never again)."""
@@ -95,9 +118,9 @@ class SessionRun:
         if self.log is not None:
             self.log.set_meta("t0_ns", t0_ns)
 
-    def event(self, kind: str, detail: dict) -> None:
+    def event(self, kind: str, detail: dict, frame_id: int | None = None) -> None:
         if self.log is not None:
-            self.log.event(kind, self.k, detail)
+            self.log.event(kind, self.k if frame_id is None else frame_id, detail)
 
 
 class RigLoop:
@@ -107,6 +130,7 @@ class RigLoop:
     ----------
     clock : Clock
     target : RenderTarget
+        With ``start_ring``/``render_slot``/``slot_ready``/``present_slot`` for K >= 1.
     device : SyncDevice
     open_session : callable
         ``open_session(args: dict, now_ns: int) -> SessionRun`` (the daemon's factory;
@@ -121,53 +145,95 @@ class RigLoop:
         self.clock, self.target, self.device = clock, target, device
         self.open_session, self.resolve_mode = open_session, resolve_mode
         self.notifier = notifier
-        self.on_present = getattr(device, "on_present", None)
         self.commands: queue.SimpleQueue = queue.SimpleQueue()
-        self.state = "idle"
+        self.state = LoopState.IDLE
         self.run_: SessionRun | None = None
+        self.stepper = None
         self.sessions_done = 0
         self.last_session: dict = {}
         self._idle_polls = 0
+        self._pending: dict[int, Command] = {}
+        self.shutdown_requested = False
 
     # -- commands ----------------------------------------------------------
     def submit(self, name: str, args: dict | None = None, reply=None) -> None:
         """Queue a command (thread-safe); it is applied between slots."""
+        if name == "shutdown":
+            self.shutdown_requested = True  # also ends an injected stall early
         self.commands.put(Command(name, args or {}, reply))
 
-    def _apply_commands(self) -> None:
+    def apply_commands(self) -> None:
+        """Apply every queued command now (between slots)."""
         while not self.commands.empty():
             cmd = self.commands.get()
             result = self._apply(cmd)
-            if cmd.reply is not None:
+            if isinstance(result, Pending):
+                self._pending[result.request_id] = cmd
+            elif cmd.reply is not None:
                 cmd.reply(result)
 
-    def _apply(self, cmd: Command) -> dict:
-        nxt = TRANSITIONS.get((self.state, cmd.name))
-        if nxt is None:
+    def _apply(self, cmd: Command):
+        step = TRANSITIONS.get((self.state, cmd.name))
+        if step is None:
             allowed = sorted(c for s, c in TRANSITIONS if s == self.state)
             return {"ok": False, "error": f"command {cmd.name!r} not allowed in state "
-                    f"{self.state!r} (allowed: {', '.join(allowed)})"}
+                    f"{self.state.value!r} (allowed: {', '.join(allowed)})",
+                    "hint": "see `vpigeon ctl status`"}
+        transient, final = step
+        before = self.state
+        if transient is not None:
+            self.state = transient
         try:
             result = getattr(self, f"_cmd_{cmd.name}")(cmd.args) or {}
         except VPigeonError as exc:
+            self.state = before
             return {"ok": False, "error": str(exc), "hint": exc.hint}
-        self.state = nxt
-        return {"ok": True, "state": nxt, **result}
+        except Exception as exc:  # an unforeseen bug in a command must not end the loop
+            self.state = before
+            logger.exception("command %s failed", cmd.name)
+            return {"ok": False, "error": f"{cmd.name}: {type(exc).__name__}: {exc}",
+                    "hint": "the loop kept its previous state; report this with the daemon's log"}
+        self.state = final
+        if isinstance(result, Pending):
+            return result
+        return {"ok": True, "state": final.value, **result}
 
     def _cmd_start(self, args: dict) -> dict:
         self.resolve_mode(args)  # validate before opening anything
         run = self.open_session(args, self.clock.now_ns())
+        try:
+            self.stepper = self._make_stepper(run)
+            self.stepper.prime()
+        except BaseException:
+            self.stepper = None
+            self._end_log(run, "start_failed")
+            raise
         run.begin(self.clock.now_ns())  # anchored after the (slow) session open
+        if run.content is not None:
+            run.content.anchor(run.schedule.t0_ns, run.schedule.rate_hz)
         self.run_ = run
         return {"session": run.info.get("path", "")}
 
-    def _cmd_mode(self, args: dict) -> dict:
-        run = self.run_
+    def _make_stepper(self, run: SessionRun):
+        if run.content is None:
+            from controller.slot_serial import SerialStepper
+            return SerialStepper(self, run)
+        from controller.slot_pipelined import PipelinedStepper
+        return PipelinedStepper(self, run)
+
+    def _cmd_mode(self, args: dict):
         mode, seed, trial = self.resolve_mode(args)
-        run.engine.set_mode(mode, seed, trial)
-        run.event("mode", {"mode": mode, "seed": seed, "trial": args.get("trial"),
-                           "model_step": run.engine.steps})
-        return {"mode": mode, "frame": run.k}
+        return self.stepper.set_mode(mode, seed, trial, args)
+
+    def mode_applied(self, request_id: int, slot: int, model_step: int, mode: str, seed: int,
+                     trial_arg) -> None:
+        """Log a mode change at the slot it took effect and answer its command (stepper calls it)."""
+        run = self.run_
+        run.event("mode", {"mode": mode, "seed": seed, "trial": trial_arg, "model_step": model_step},
+                  frame_id=slot)
+        cmd = self._pending.pop(request_id, None)
+        if cmd is not None and cmd.reply is not None:
+            cmd.reply({"ok": True, "state": self.state.value, "mode": mode, "frame": slot})
 
     def _cmd_stall(self, args: dict) -> dict:
         """Stall the first presented slot >= ``frame`` (default: the next) for ``ms``."""
@@ -182,18 +248,23 @@ class RigLoop:
     def _cmd_shutdown(self, args: dict) -> dict:
         return self._close_session("shutdown") if self.run_ is not None else {}
 
+    def close_after_fault(self) -> None:
+        """End a running session after a fault (the daemon closes the parts)."""
+        if self.run_ is not None:
+            self._close_session("fault")
+
     def _close_session(self, why: str) -> dict:
         run = self.run_
-        self.state = "stopping"
-        run.event("session_end", {"reason": why, "frames": run.k, "dropped": run.dropped})
-        if run.log is not None:
-            counters = getattr(self.device, "counters", None)
-            if counters is not None:
-                run.log.set_meta("device_counters", counters())
-            run.log.close()
+        if self.stepper is not None:
+            self.stepper.finish()
+        self._end_log(run, why)
         self.last_session = {"session": run.info.get("path", ""), "frames": run.k,
                              "presented": run.presented, "dropped": run.dropped}
-        self.run_ = None
+        for cmd in self._pending.values():  # mode changes the session ended before
+            if cmd.reply is not None:
+                cmd.reply({"ok": False, "error": "the session ended before the mode change applied"})
+        self._pending.clear()
+        self.run_, self.stepper = None, None
         self.sessions_done += 1
         gc.collect()  # between sessions: the one full collection (the GC is off while running)
         if why != "fault":  # after a fault the target may be unusable; the daemon closes it
@@ -201,19 +272,31 @@ class RigLoop:
             self.target.present()
         return self.last_session
 
+    def _end_log(self, run: SessionRun, why: str) -> None:
+        run.event("session_end", {"reason": why, "frames": run.k, "dropped": run.dropped})
+        if run.log is not None:
+            counters = getattr(self.device, "counters", None)
+            if counters is not None:
+                run.log.set_meta("device_counters", counters())
+            run.log.close()
+
     # -- running -------------------------------------------------------------
     def run(self) -> None:
         """Run until ``shutdown`` (from a command, or when a ``stop_at`` session ends)."""
-        while self.state != "shutdown":
-            self._apply_commands()
-            run = self.run_
-            if self.state == "running" and run is not None:
-                if run.stop_at is not None and run.k >= run.stop_at:
-                    self._apply(Command("shutdown"))
-                    continue
-                self._run_slot(run)
-            else:
-                self._idle_wait()
+        while self.state is not LoopState.SHUTDOWN:
+            self.step()
+
+    def step(self) -> None:
+        """Apply queued commands, then run one display slot (or one idle poll)."""
+        self.apply_commands()
+        run = self.run_
+        if self.state is LoopState.RUNNING and run is not None:
+            if run.stop_at is not None and run.k >= run.stop_at:
+                self._apply(Command("shutdown"))
+                return
+            self.stepper.step()
+        elif self.state is not LoopState.SHUTDOWN:
+            self._idle_wait()
 
     def _idle_wait(self) -> None:
         now = self.clock.now_ns()
@@ -224,100 +307,26 @@ class RigLoop:
             controlled_collect()  # the GC is disabled while the daemon runs; collect when idle
         self.clock.sleep_until_ns(now + _IDLE_POLL_NS)
 
-    def _run_slot(self, run: SessionRun) -> None:
-        k, clock = run.k, self.clock
-        scheduled = run.schedule.deadline_ns(k)
-        if self._dropped_batch(run, k, clock.now_ns()):
-            return
-        clock.sleep_until_ns(scheduled)
-        started = clock.now_ns()
-        if 0 <= run.stall_at <= k:  # injected stall: the first slot shown from stall_at on
-            run.stall_at = -1
-            run.event("stall", {"ms": run.stall_ns / 1e6})
-            clock.sleep_until_ns(started + run.stall_ns)
-        engine = run.engine
-        model_frame = engine.advance_to_slot(k)
-        pose_ready = clock.now_ns()
-        patch = run.patch_on
-        if engine.mode == 3:
-            self.target.draw_blank(patch)
-        else:
-            self.target.draw(engine.out_pos_mm, engine.out_rot, patch)
-        render_done = clock.now_ns()
-        presented = self.target.present()
-        if self.on_present is not None:
-            self.on_present(patch, presented)
-        self.device.send_pulse(k)
-        pulse = clock.now_ns()
-        i = run.ring.slot()
-        _fill_times(run.ring, i, k, model_frame, scheduled, started, pose_ready, render_done,
-                    presented, pulse)
-        _fill_content(run.ring, i, engine, False, patch)
-        run.ring.commit()
-        run.patch_on = not patch
-        run.presented += 1
-        run.k = k + 1
-        engine.prepare(k + 1)  # the next frame's model step, while waiting for its deadline
-        if self.notifier is not None:
-            self.notifier.watchdog(pulse)
-
-    def _dropped_batch(self, run: SessionRun, k: int, now: int) -> bool:
-        """Drop every slot from k on that is missed at ``now`` (one decision); True if any."""
-        if run.after_drop:
-            run.after_drop = False  # the slot after a drop batch is shown even if late (no spiral)
-            return False
-        if not run.schedule.is_missed(k, now):
-            return False
-        end = run.schedule.first_playable(k, now)
-        for j in range(k, end if run.stop_at is None else min(end, run.stop_at)):
-            self._drop_slot(run, j, now)
-        run.after_drop = True
-        return True
-
-    def _drop_slot(self, run: SessionRun, k: int, detected: int) -> None:
-        """Skip slot k: content computed and logged (``started`` = when the miss was seen)."""
-        engine = run.engine
-        scheduled = run.schedule.deadline_ns(k)
-        model_frame = engine.advance_to_slot(k)
-        i = run.ring.slot()
-        _fill_times(run.ring, i, k, model_frame, scheduled, detected, self.clock.now_ns(),
-                    NO_TIME, NO_TIME, NO_TIME)
-        _fill_content(run.ring, i, engine, True, False)
-        run.ring.commit()
-        run.dropped += 1
-        run.k = k + 1
+    def stall(self, run: SessionRun, started_ns: int) -> None:
+        """The injected stall, if due; interruptible by ``shutdown`` (sleeps in 10 ms pieces)."""
+        run.stall_at = -1
+        run.event("stall", {"ms": run.stall_ns / 1e6})
+        end = started_ns + run.stall_ns
+        clock = self.clock
+        while not self.shutdown_requested:
+            now = clock.now_ns()
+            if now >= end:
+                return
+            clock.sleep_until_ns(min(end, now + 10_000_000))
 
     def status(self) -> dict:
         """A JSON-ready snapshot (read from another thread; values may be one slot old)."""
         run = self.run_
-        out = {"state": self.state, "sessions_done": self.sessions_done}
+        out = {"state": self.state.value, "sessions_done": self.sessions_done}
         if run is not None:
-            mode = next(n for n, c in MODE_CODES.items() if c == run.engine.mode)
-            out.update(frame=run.k, presented=run.presented, dropped=run.dropped, mode=mode,
-                       session=run.info.get("path", ""))
+            out.update(frame=run.k, presented=run.presented, dropped=run.dropped,
+                       mode=MODE_NAMES.get(run.mode, "?"), session=run.info.get("path", ""),
+                       render_ahead=run.render_ahead)
         elif self.last_session:
             out["last_session"] = self.last_session
         return out
-
-
-def _fill_times(ring: FrameRing, i: int, k: int, model_frame: int, scheduled: int, started: int,
-                pose_ready: int, render_done: int, presented: int, pulse: int) -> None:
-    t = ring.times
-    t[i, COL_FRAME] = k
-    t[i, COL_MODEL_FRAME] = model_frame
-    t[i, COL_SCHEDULED] = scheduled
-    t[i, COL_STARTED] = started
-    t[i, COL_POSE_READY] = pose_ready
-    t[i, COL_RENDER_DONE] = render_done
-    t[i, COL_PRESENTED] = presented
-    t[i, COL_PULSE] = pulse
-
-
-def _fill_content(ring: FrameRing, i: int, engine: ContentEngine, dropped: bool, patch: bool) -> None:
-    f = ring.flags
-    f[i, COL_DROPPED] = dropped
-    f[i, COL_MODE] = engine.mode
-    f[i, COL_PATCH] = patch
-    ring.pose[i] = engine.frame
-    ring.world_pos_mm[i] = engine.out_pos_mm
-    ring.world_rot[i] = engine.out_rot

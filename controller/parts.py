@@ -7,6 +7,7 @@ the rig's own target without the daemon). Each failure raises a
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 from pathlib import Path
@@ -22,6 +23,37 @@ logger = logging.getLogger(__name__)
 def open_model(cfg: RigConfig):
     from controller.runtime_model import RuntimeModel
     return RuntimeModel.load(cfg.model.bundle, threads=cfg.model.threads)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelShape:
+    """What the loop process needs to know of a model that runs in the content process."""
+
+    fps: float
+    order: int
+
+
+def open_content(cfg: RigConfig, clock):
+    """The model side of the loop for ``cfg.loop``: ``(model, content)``.
+
+    ``render_ahead = 0``: the runtime model in this process, no content source
+    (the serial loop). ``render_ahead >= 1`` with ``content = "process"``: a
+    :class:`controller.content_proc.ContentProcess` (started first, before any GL
+    context or device thread exists) and a :class:`ModelShape`; with ``"inline"``:
+    the runtime model and an :class:`controller.content_ring.InlineContent` whose
+    ``engine_factory`` the caller sets (``SessionFactory.engine``).
+    """
+    loop = cfg.loop
+    if loop.render_ahead == 0:
+        return open_model(cfg), None
+    if loop.content == "inline":
+        from controller.content_ring import InlineContent
+        return open_model(cfg), InlineContent(None, loop.content_ring, clock)
+    from controller.content_proc import ContentProcess
+    priority = cfg.realtime.fifo_priority
+    content = ContentProcess(cfg, loop.content_ring, loop.content_ahead,
+                             {"priority": priority} if priority else None)
+    return ModelShape(float(content.info["fps"]), int(content.info["order"])), content
 
 
 def open_target(cfg: RigConfig, clock):

@@ -1,10 +1,28 @@
-"""Real-time settings for the loop thread, each applied where permitted.
+"""The real-time layout: which thread of the rig runs at which scheduling policy and priority.
 
-Every setting that the OS refuses (EPERM without CAP_SYS_NICE/rtprio,
-RLIMIT_MEMLOCK too small, RT group scheduling on, ...) is logged as a
-warning and skipped; the loop then runs with ordinary scheduling. The
-returned :class:`RealtimeReport` says what took effect (it goes into the
-session metadata).
+Threads inherit their creator's policy, and llvmpipe starts its rasteriser
+threads when a GL context is created, so the layout is applied on purpose,
+by role, to every thread of the process (:func:`apply_layout`) after the parts
+are open and after each session starts (its log writer is a new thread), and
+the content process applies its own role (:func:`apply_role`). With
+``realtime.fifo_priority = P`` > 0 the roles are, highest first:
+
+============  ===========================  =========================================
+role          threads                      SCHED_FIFO priority
+============  ===========================  =========================================
+loop          the loop (main) thread       P
+render        llvmpipe's ``llvmpipe-N``    P - 5   (a GPU driver's threads: same rule)
+content       the content process          P - 10
+sync          ``vpigeon-sync-*``           P - 20
+log           ``vpigeon-session-log``      P - 30 (at least 1)
+other         control socket, status, ...  SCHED_OTHER (they wait on sockets)
+============  ===========================  =========================================
+
+``sys.setswitchinterval`` is set too (default 0.5 ms): a lower-priority
+Python thread holding the GIL is asked to drop it after that long, instead of
+CPython's 5 ms. Every setting the OS refuses (EPERM without CAP_SYS_NICE /
+rtprio, RT group scheduling on, RLIMIT_MEMLOCK, ...) is logged as a warning
+and skipped; :class:`RealtimeReport` says what took effect (session metadata).
 
 Garbage collection: start-up objects are moved to the permanent generation
 with ``gc.freeze()`` and the cyclic collector is disabled while a session
@@ -17,24 +35,91 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import dataclasses
+import enum
+import fnmatch
 import gc
 import logging
 import os
+import sys
+import threading
 
 logger = logging.getLogger(__name__)
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
+class Role(enum.Enum):
+    """A thread's job; the value is its priority below the loop's (None: SCHED_OTHER)."""
+
+    LOOP = 0
+    RENDER = -5
+    CONTENT = -10
+    SYNC = -20
+    LOG = -30
+    OTHER = None
+
+
+#: (thread-name pattern, role): Python thread names, or the kernel's comm for native threads
+THREAD_ROLES = (("MainThread", Role.LOOP), ("vpigeon-loop", Role.LOOP), ("llvmpipe-*", Role.RENDER),
+                ("vpigeon-sync*", Role.SYNC), ("vpigeon-session-log", Role.LOG))
+
+
+def role_priority(role: Role, loop_priority: int) -> int:
+    """SCHED_FIFO priority of ``role`` when the loop runs at ``loop_priority`` (0: not real-time)."""
+    if loop_priority <= 0 or role.value is None:
+        return 0
+    return max(1, loop_priority + role.value)
+
+
+def role_of(name: str) -> Role:
+    """The role of a thread called ``name`` (:data:`THREAD_ROLES`; OTHER when none matches)."""
+    for pattern, role in THREAD_ROLES:
+        if fnmatch.fnmatchcase(name, pattern):
+            return role
+    return Role.OTHER
+
+
+def set_thread_policy(tid: int, priority: int) -> None:
+    """SCHED_FIFO ``priority`` (> 0) or SCHED_OTHER (0) for thread ``tid`` (0 = the caller)."""
+    if priority > 0:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    else:
+        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+
+def thread_table() -> list[dict]:
+    """Every thread of this process: ``tid``, kernel ``comm``, Python ``name``, ``policy``, ``priority``.
+
+    Read from ``/proc/self/task/*/stat`` (fields 40 rt_priority and 41 policy).
+    """
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    out = []
+    for entry in sorted(os.listdir("/proc/self/task"), key=int):
+        try:
+            with open(f"/proc/self/task/{entry}/stat") as fh:
+                stat = fh.read()
+        except OSError:
+            continue  # the thread ended
+        comm = stat[stat.index("(") + 1:stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2:].split()  # fields from 3 on
+        tid = int(entry)
+        out.append({"tid": tid, "comm": comm, "name": names.get(tid, comm),
+                    "priority": int(fields[37]), "policy": int(fields[38])})
+    return out
+
+
 @dataclasses.dataclass
 class RealtimeReport:
-    """What :func:`enter_realtime` applied (each a bool or the refusal reason)."""
+    """What :func:`enter_realtime` / :func:`apply_layout` applied (each a bool or the refusal reason)."""
 
     gc_frozen: bool = False
     sched_fifo: bool | str = False
     affinity: bool | str = False
     mlockall: bool | str = False
+    switch_interval_s: float = 0.0
+    previous_switch_interval_s: float = 0.0
     previous_affinity: tuple = ()
+    threads: list = dataclasses.field(default_factory=list)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -49,6 +134,67 @@ def _try(what: str, fn) -> bool | str:
         return f"refused: {exc}"
 
 
+def apply_layout(loop_priority: int, loop_tid: int | None = None) -> list[dict]:
+    """Give every thread of the process its role's policy (see the module table).
+
+    ``loop_tid`` is the loop thread's native id (default: the calling thread).
+    Returns the resulting :func:`thread_table` rows with their ``role``.
+    """
+    loop_tid = threading.get_native_id() if loop_tid is None else loop_tid
+    refused = []
+    for row in thread_table():
+        role = _role_in(row, loop_tid)
+        _name_thread(row)
+        if role is Role.OTHER and row["policy"] not in (os.SCHED_FIFO, os.SCHED_RR):
+            continue  # not ours to change (e.g. Mesa's SCHED_BATCH disk-cache thread)
+        try:
+            set_thread_policy(row["tid"], role_priority(role, loop_priority))
+        except OSError as exc:
+            refused.append(f"{row['name']}: {exc}")
+    if refused:
+        logger.warning("realtime: scheduling not applied to %s; continuing without it", "; ".join(refused))
+    rows = thread_table()
+    for row in rows:
+        row["role"] = _role_in(row, loop_tid).name.lower()
+    return rows
+
+
+def _role_in(row: dict, loop_tid: int) -> Role:
+    if row["tid"] == loop_tid:
+        return Role.LOOP
+    role = role_of(row["name"])
+    return Role.OTHER if role is Role.LOOP else role  # the main thread when the loop runs elsewhere
+
+
+def _name_thread(row: dict) -> None:
+    """Show a Python thread's name in the kernel's comm (``ps -L``, /proc), 15 bytes at most."""
+    name = row["name"][:15]
+    if name != row["comm"] and row["name"] != row["comm"]:
+        try:
+            with open(f"/proc/self/task/{row['tid']}/comm", "w") as fh:
+                fh.write(name)
+        except OSError:
+            pass
+
+
+def step_down(role: Role) -> None:
+    """Called first in a thread the loop starts: from the inherited loop priority to ``role``'s."""
+    try:
+        if os.sched_getscheduler(0) == os.SCHED_FIFO:
+            set_thread_policy(0, role_priority(role, os.sched_getparam(0).sched_priority))
+    except OSError as exc:
+        logger.warning("realtime: cannot lower the %s thread (%s)", role.name.lower(), exc)
+
+
+def apply_role(role: str, loop_priority: int, cpus=None) -> bool | str:
+    """Apply ``role``'s policy to the calling thread (the content process uses it at start)."""
+    result = _try(f"SCHED_FIFO for {role}", lambda: set_thread_policy(
+        0, role_priority(Role[role.upper()], loop_priority)))
+    if cpus:
+        _try(f"CPU affinity {cpus} for {role}", lambda: os.sched_setaffinity(0, set(cpus)))
+    return result
+
+
 def _mlockall() -> None:
     libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
     if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
@@ -57,29 +203,36 @@ def _mlockall() -> None:
 
 
 def enter_realtime(fifo_priority: int = 0, cpu: int = -1, lock_memory: bool = False,
-                   freeze_gc: bool = True) -> RealtimeReport:
-    """Apply the real-time settings to the calling thread/process.
+                   freeze_gc: bool = True, switch_interval_us: int = 500) -> RealtimeReport:
+    """Apply the real-time layout to the process, the calling thread being the loop.
 
     Parameters
     ----------
     fifo_priority : int
-        SCHED_FIFO priority 1-99; 0 leaves the scheduler alone.
+        SCHED_FIFO priority 1-99 of the loop thread (the other roles get less);
+        0 leaves the scheduler alone.
     cpu : int
-        CPU to pin the process to; -1 leaves the affinity alone.
+        CPU to pin the loop thread to; -1 leaves the affinity alone.
     lock_memory : bool
         ``mlockall(MCL_CURRENT | MCL_FUTURE)``.
     freeze_gc : bool
         ``gc.freeze()`` then ``gc.disable()``.
+    switch_interval_us : int
+        ``sys.setswitchinterval`` (µs); 0 leaves it alone.
     """
-    report = RealtimeReport()
+    report = RealtimeReport(previous_switch_interval_s=sys.getswitchinterval())
+    if switch_interval_us > 0:
+        sys.setswitchinterval(switch_interval_us * 1e-6)
+    report.switch_interval_s = sys.getswitchinterval()
     if freeze_gc:
         gc.collect()
         gc.freeze()
         gc.disable()
         report.gc_frozen = True
     if fifo_priority > 0:
-        report.sched_fifo = _try("SCHED_FIFO", lambda: os.sched_setscheduler(
-            0, os.SCHED_FIFO, os.sched_param(fifo_priority)))
+        report.sched_fifo = _try("SCHED_FIFO", lambda: set_thread_policy(0, fifo_priority))
+        if report.sched_fifo is True:
+            report.threads = apply_layout(fifo_priority)
     if cpu >= 0:
         report.previous_affinity = tuple(sorted(os.sched_getaffinity(0)))
         report.affinity = _try(f"CPU affinity {cpu}", lambda: os.sched_setaffinity(0, {cpu}))
@@ -94,12 +247,14 @@ def controlled_collect() -> int:
 
 
 def leave_realtime(report: RealtimeReport) -> None:
-    """Undo what :func:`enter_realtime` applied (GC, SCHED_FIFO, affinity, memory lock)."""
+    """Undo what :func:`enter_realtime` applied (GC, scheduling, affinity, memory lock)."""
     if report.gc_frozen:
         gc.unfreeze()
         gc.enable()
+    if report.previous_switch_interval_s:
+        sys.setswitchinterval(report.previous_switch_interval_s)
     if report.sched_fifo is True:
-        _try("SCHED_OTHER", lambda: os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0)))
+        apply_layout(0)
     if report.affinity is True and report.previous_affinity:
         _try("CPU affinity", lambda: os.sched_setaffinity(0, set(report.previous_affinity)))
     if report.mlockall is True:

@@ -9,18 +9,66 @@ records are overwritten and counted in ``overruns`` (the loop never blocks).
 
 from __future__ import annotations
 
+import enum
+
 import numpy as np
 
-#: int64 columns of ``FrameRing.times``, in order (all host monotonic ns except the ids)
+
+class Mode(enum.IntEnum):
+    """What the bird does; the code is stored in every frame record (``flags[:, COL_MODE]``).
+
+    The one list of modes: config, commands, the content engine, the log and
+    the readers all take it from here.
+    """
+
+    GENERATE = 0
+    PLAYBACK = 1
+    HOLD = 2
+    BLANK = 3
+
+    @property
+    def label(self) -> str:
+        """The mode's name as written in configs, commands and logs (``"generate"``)."""
+        return self.name.lower()
+
+    @classmethod
+    def parse(cls, name: str) -> "Mode":
+        """The mode called ``name`` (``"generate"``); KeyError naming the modes otherwise."""
+        member = cls.__members__.get(name.upper()) if isinstance(name, str) else None
+        if member is None:
+            raise KeyError(f"mode {name!r} is not one of {', '.join(m.label for m in cls)}")
+        return member
+
+
+#: mode names in code order (``("generate", "playback", "hold", "blank")``)
+MODE_LABELS = tuple(m.label for m in Mode)
+MODE_CODES = {m.label: int(m) for m in Mode}
+MODE_NAMES = {int(m): m.label for m in Mode}
+
+
+class DropReason(enum.IntEnum):
+    """Why a slot was not presented (``flags[:, COL_DROP_REASON]``; 0 = presented)."""
+
+    NONE = 0
+    MISSED = 1        # the loop reached the slot after its deadline + threshold (skip batch)
+    NOT_RENDERED = 2  # its frame was not finished at the deadline (render ahead fell behind)
+    NO_CONTENT = 3    # its pose was not computed at the deadline (content process behind)
+
+
+#: int64 columns of ``FrameRing.times``, in order (all host monotonic ns except the ids).
+#: ``started_ns`` is when the loop woke for the slot; ``render_start_ns`` when its frame's
+#: draw was submitted (before the deadline when rendered ahead); ``presented_ns`` when it
+#: was shown; lateness is ``presented_ns - scheduled_ns``.
 TIME_COLUMNS = ("frame_id", "model_frame", "scheduled_ns", "started_ns", "pose_ready_ns",
-                "render_done_ns", "presented_ns", "pulse_ns")
-(COL_FRAME, COL_MODEL_FRAME, COL_SCHEDULED, COL_STARTED, COL_POSE_READY,
+                "render_start_ns", "render_done_ns", "presented_ns", "pulse_ns")
+(COL_FRAME, COL_MODEL_FRAME, COL_SCHEDULED, COL_STARTED, COL_POSE_READY, COL_RENDER_START,
  COL_RENDER_DONE, COL_PRESENTED, COL_PULSE) = range(len(TIME_COLUMNS))
-#: uint8 columns of ``FrameRing.flags``
-FLAG_COLUMNS = ("dropped", "mode", "patch_on")
-COL_DROPPED, COL_MODE, COL_PATCH = range(len(FLAG_COLUMNS))
-MODE_CODES = {"generate": 0, "playback": 1, "hold": 2, "blank": 3}
-MODE_NAMES = {v: k for k, v in MODE_CODES.items()}
+#: uint8 columns of ``FrameRing.flags``: ``pulse_status`` is the sync device's immediate
+#: outcome of the frame's pulse (``firmware_bridge.pulses.PulseStatus``; 255 = not asked)
+FLAG_COLUMNS = ("dropped", "mode", "patch_on", "drop_reason", "pulse_status")
+COL_DROPPED, COL_MODE, COL_PATCH, COL_DROP_REASON, COL_PULSE_STATUS = range(len(FLAG_COLUMNS))
+#: ``pulse_status`` of a frame whose pulse was not asked for (dropped, or a device without status)
+PULSE_NOT_ASKED = 255
 #: value of a timestamp that did not happen (dropped frame: no render/present/pulse)
 NO_TIME = -1
 
@@ -35,9 +83,9 @@ class FrameRing:
 
     Attributes
     ----------
-    times : ndarray (capacity, 8) int64
+    times : ndarray (capacity, len(TIME_COLUMNS)) int64
         Columns :data:`TIME_COLUMNS`.
-    flags : ndarray (capacity, 3) uint8
+    flags : ndarray (capacity, len(FLAG_COLUMNS)) uint8
         Columns :data:`FLAG_COLUMNS`.
     pose : ndarray (capacity, 24) float32
         The 24-dof representation frame shown (un-normalised, mm / rad).
@@ -72,7 +120,7 @@ class FrameRing:
         Returns
         -------
         dict or None
-            ``times (n, 8)``, ``flags (n, 3)``, ``pose (n, 24)``,
+            ``times (n, len(TIME_COLUMNS))``, ``flags (n, len(FLAG_COLUMNS))``, ``pose (n, 24)``,
             ``world_pos_mm (n, 4, 3)``, ``world_rot (n, 4, 3, 3)``; None when empty.
         """
         end = self.written

@@ -59,6 +59,13 @@ class FrameSchedule:
         """Scheduled start of slot ``k`` (ns)."""
         return self.t0_ns + k * self._num // self._den
 
+    def slots_due_by(self, t_ns: int) -> int:
+        """How many slots have their deadline at or before ``t_ns`` (0 before slot 0)."""
+        if t_ns < self.t0_ns:
+            return 0
+        # k is due when floor(k num / den) <= t - t0, i.e. k num < (t - t0 + 1) den
+        return ((t_ns - self.t0_ns + 1) * self._den + self._num - 1) // self._num
+
     def is_missed(self, k: int, now_ns: int) -> bool:
         """True when slot ``k`` can no longer be shown at ``now_ns``."""
         return now_ns > self.deadline_ns(k) + self.threshold_ns

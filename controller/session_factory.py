@@ -21,7 +21,7 @@ from controller.arena import Arena
 from controller.config import RigConfig
 from controller.loop import SessionRun
 from controller.modes import ContentEngine
-from controller.records import FrameRing
+from controller.records import FrameRing, Mode
 from controller.schedule import FrameSchedule
 from controller.trial import load_trial
 from vpigeon import __version__
@@ -55,11 +55,17 @@ class SessionFactory:
         JSON-ready calibration summary for the metadata.
     with_log : bool
         False runs without a session file (tests of the loop alone).
+    content : content source, optional
+        With ``loop.render_ahead`` >= 1: where sessions get their content
+        (:class:`controller.content_proc.ContentProcess` or
+        :class:`controller.content_ring.InlineContent`); ``model`` then only
+        needs ``fps`` and ``order``. None runs the serial loop on an engine.
     """
 
     def __init__(self, cfg: RigConfig, model, device, calibration: dict | None = None,
-                 with_log: bool = True, extra_meta: dict | None = None):
+                 with_log: bool = True, extra_meta: dict | None = None, content=None):
         self.cfg, self.model, self.device = cfg, model, device
+        self.content = content
         self.calibration = calibration or {}
         self.with_log = with_log
         self.extra_meta = extra_meta or {}
@@ -95,12 +101,17 @@ class SessionFactory:
         mode, seed, trial = self.resolve_mode(args)
         cfg = self.cfg
         schedule = FrameSchedule(now_ns, cfg.display.refresh_hz, cfg.loop.drop_threshold)
-        engine = self.engine()
-        engine.set_mode(mode, seed, trial)
         ring = FrameRing(cfg.loop.ring_records)
         seconds = args.get("seconds")
         stop_at = int(round(float(seconds) * cfg.display.refresh_hz)) if seconds else None
-        run = SessionRun(engine=engine, ring=ring, schedule=schedule, stop_at=stop_at)
+        run = SessionRun(ring=ring, schedule=schedule, stop_at=stop_at, mode=int(Mode.parse(mode)),
+                         start_args=dict(args))
+        if self.content is not None and cfg.loop.render_ahead > 0:
+            self.content.start(mode, seed, trial)
+            run.content, run.render_ahead = self.content, cfg.loop.render_ahead
+        else:
+            run.engine = self.engine()
+            run.engine.set_mode(mode, seed, trial)
         if self.with_log:
             run.log = self._open_log(args, mode, seed, schedule, ring)
             run.info["path"] = str(run.log.path)

@@ -28,7 +28,8 @@ import time
 from pathlib import Path
 
 
-from controller.records import FLAG_COLUMNS, TIME_COLUMNS, FrameRing
+from controller.realtime import Role, step_down
+from controller.records import COL_PRESENTED, FLAG_COLUMNS, TIME_COLUMNS, FrameRing
 from vpigeon.errors import SessionError
 
 logger = logging.getLogger(__name__)
@@ -150,6 +151,7 @@ class SessionLog:
         self._db.close()
 
     def _run(self) -> None:
+        step_down(Role.LOG)  # started by the loop thread: do not keep its real-time priority
         while not self._stop.wait(self.flush_interval_s):
             self._flush_logged()
         self._flush_logged()
@@ -167,7 +169,7 @@ class SessionLog:
         batch = self.ring.take()
         rows = _frame_rows(batch) if batch is not None else []
         if batch is not None:
-            self._last_presented_ns = max(self._last_presented_ns, int(batch["times"][:, 6].max()))
+            self._last_presented_ns = max(self._last_presented_ns, int(batch["times"][:, COL_PRESENTED].max()))
         events, metas = [], []
         while not self._events.empty():
             item = self._events.get()

@@ -100,11 +100,18 @@ def test_render_fault_mid_session_ends_in_a_safe_state(tmp_path, rig_bundle, mon
         def __getattr__(self, name):
             return getattr(self.inner, name)
 
-        def draw(self, pos, rot, patch):
+        def _count(self):
             self.draws += 1
             if self.draws == 20:
                 raise RenderError("GL context lost (injected)")
+
+        def draw(self, pos, rot, patch):  # the serial loop (render_ahead = 0)
+            self._count()
             self.inner.draw(pos, rot, patch)
+
+        def render_slot(self, slot, pos, rot, blank):  # the render-ahead ring
+            self._count()
+            self.inner.render_slot(slot, pos, rot, blank)
 
     monkeypatch.setattr(daemon_mod, "open_target", lambda cfg, clock: FailingTarget(real_open(cfg, clock)))
     cfg = config.load(write_config(tmp_path, rig_bundle))

@@ -17,10 +17,10 @@ def _growth_bytes(loop, clock, warm_slots=300, measured_slots=1200, windows=3):
     """
     if loop.run_ is None:
         loop.submit("start", {"seed": 1})
-        loop._apply_commands()
+        loop.apply_commands()
     run = loop.run_
     for _ in range(warm_slots):
-        loop._run_slot(run)
+        loop.step()
     gc.collect()
     gc.disable()
     growth = []
@@ -29,7 +29,7 @@ def _growth_bytes(loop, clock, warm_slots=300, measured_slots=1200, windows=3):
         for _ in range(windows):
             before = tracemalloc.get_traced_memory()[0]
             for _ in range(measured_slots):
-                loop._run_slot(run)
+                loop.step()
             growth.append(tracemalloc.get_traced_memory()[0] - before)
         tracemalloc.stop()
     finally:
@@ -49,11 +49,11 @@ def test_loop_with_drops_and_interpolation_allocates_nothing():
     # 60 Hz model on a 120 Hz display interpolates every other slot; a stall causes drops
     loop, runs, target, device, clock = make_rig({"model": {"fps": 60.0}}, clock=FakeClock())
     loop.submit("start", {"seed": 1})
-    loop._apply_commands()
+    loop.apply_commands()
     run = loop.run_
     run.stall_at, run.stall_ns = 100, 50_000_000  # warm-up: the drop path runs once
     for _ in range(300):
-        loop._run_slot(run)
+        loop.step()
     run.stall_at = 900  # measured window: 5 more drops (50 ms = 6 T; slot +6 is on time)
     growth, run = _growth_bytes(loop, clock, warm_slots=0, windows=1)
     assert run.dropped == 10

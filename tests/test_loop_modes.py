@@ -14,13 +14,13 @@ from vpigeon.errors import ConfigError, DataFormatError
 
 def _step(loop, n):
     for _ in range(n):
-        loop._run_slot(loop.run_)
+        loop.step()
 
 
 def _started(table=None, **kw):
     loop, runs, target, device, clock = make_rig(table, **kw)
     loop.submit("start", {"seed": 2})
-    loop._apply_commands()
+    loop.apply_commands()
     return loop, runs[0], target, device
 
 
@@ -29,10 +29,10 @@ def test_hold_keeps_the_bird_still_and_blank_draws_background():
     target.keep_poses = True
     _step(loop, 50)
     loop.submit("mode", {"mode": "hold"})
-    loop._apply_commands()
+    loop.apply_commands()
     _step(loop, 30)
     loop.submit("mode", {"mode": "blank"})
-    loop._apply_commands()
+    loop.apply_commands()
     _step(loop, 10)
     times, flags, pose, pos = ring_rows(run)
     held = slice(50, 80)
@@ -48,7 +48,7 @@ def test_generate_hand_over_reseeds_with_the_frames_shown():
     loop, run, _, _ = _started()
     _step(loop, 40)
     loop.submit("mode", {"mode": "generate", "seed": 9})
-    loop._apply_commands()
+    loop.apply_commands()
     seed, history = loop.run_.engine.model.resets[-1]
     _, _, pose, _ = ring_rows(run)
     assert seed == 9
@@ -85,7 +85,7 @@ def test_commands_outside_their_state_are_refused_with_the_allowed_list():
     replies = []
     loop.submit("mode", {"mode": "hold"}, replies.append)
     loop.submit("stop", {}, replies.append)
-    loop._apply_commands()
+    loop.apply_commands()
     assert not replies[0]["ok"] and "not allowed in state 'idle'" in replies[0]["error"]
     assert "start" in replies[1]["error"] and loop.state == "idle"
 
@@ -126,7 +126,7 @@ def test_playback_fills_missing_feet_online_with_the_real_model(tmp_path, rig_bu
     model = RuntimeModel.load(rig_bundle)
     loop, runs, *_ = make_rig(model=model)
     loop.submit("start", {"seed": 4, "mode": "playback", "trial": str(trial_path)})
-    loop._apply_commands()
+    loop.apply_commands()
     _step(loop, 200)
     _, flags, pose, _ = ring_rows(runs[0])
     assert np.all(flags[:, COL_MODE] == MODE_CODES["playback"]) and not flags[:, COL_DROPPED].any()

@@ -22,7 +22,6 @@ from __future__ import annotations
 import time
 
 import moderngl
-import numpy as np
 
 from controller.render.scene import PigeonScene, RenderSettings, SceneTarget, make_framebuffer
 from vpigeon.errors import RenderError
@@ -86,11 +85,22 @@ class HeadlessTarget(SceneTarget):
         self.ctx.finish()
         return self._clock.now_ns()
 
+    def present_slot(self, slot: int, patch_on: bool) -> int:
+        """Show ring slot ``slot`` (its frame complete: :meth:`slot_ready`): draw the patch, flush.
+
+        Offscreen there is no swap: the frame is final once its fence has
+        signalled and the patch (a scissored clear) is queued. Returns host ns.
+        """
+        self._finish_slot(slot, patch_on)
+        self.ring.flush()
+        return self._clock.now_ns()
+
     def close(self) -> None:
         """Release the GL objects and the context (idempotent)."""
         if self._closed:
             return
         self._closed = True
+        self._release_ring()
         self.scene.release()
         for fbo in {self._fbo, self._resolved}:
             fbo.release()

@@ -167,7 +167,9 @@ class PigeonScene:
         self._ubo = self.ctx.buffer(reserve=self.skeleton.bones.nbytes)
         bounds = BirdScreenBounds(bone_box_corners(mesh.positions_mm, mesh.bone, BONE_COUNT),
                                   self.size_px)
-        self._dirty = DirtyRect(bounds, self.size_px)
+        self._bounds = bounds
+        self._dirty_by_fbo: dict[int, DirtyRect] = {}  # one per framebuffer drawn into (render ring)
+        self._dirty = self._dirty_for(None)
         self.program["Bones"].binding = 0
         self.vao = self.ctx.vertex_array(
             self.program,
@@ -187,8 +189,8 @@ class PigeonScene:
         self.program["u_view"].write(self._view_cm)
         self.program["u_proj"].write(self._proj_cm)
         self.program["u_cam_pos"].value = tuple(float(v) for v in camera_position_mm(view))
-        self._dirty.bounds.set_camera(view, proj)
-        self._dirty.invalidate()
+        self._bounds.set_camera(view, proj)
+        self.invalidate()
 
     def set_gamma_lut(self, lut: np.ndarray) -> None:
         """Upload ``lut`` (L,) (or (L, 3) per channel) float32 in [0, 1].
@@ -214,11 +216,20 @@ class PigeonScene:
         """Background colour ``rgb`` (3,) in [0, 1], before the gamma LUT."""
         self.background_rgb = tuple(float(v) for v in rgb)
         self._clear_rgb = tuple(float(v) for v in map_through_lut(rgb, self._lut_table))
-        self._dirty.invalidate()
+        self.invalidate()
 
     def invalidate(self) -> None:
-        """Redraw the whole framebuffer next frame (call after drawing anything else into it)."""
-        self._dirty.invalidate()
+        """Redraw whole framebuffers next frame (call after drawing anything else into one)."""
+        for dirty in self._dirty_by_fbo.values():
+            dirty.invalidate()
+
+    def _dirty_for(self, fbo) -> DirtyRect:
+        """The partial-redraw state of ``fbo`` (each framebuffer of a render ring keeps its own)."""
+        key = None if fbo is None else fbo.glo
+        dirty = self._dirty_by_fbo.get(key)
+        if dirty is None:
+            dirty = self._dirty_by_fbo[key] = DirtyRect(self._bounds, self.size_px)
+        return dirty
 
     @property
     def last_redraw_px(self) -> tuple[int, int, int, int] | None:
@@ -226,8 +237,11 @@ class PigeonScene:
         return self._dirty.last_scissor
 
     def draw(self, fbo: moderngl.Framebuffer, pos_mm: np.ndarray, rot: np.ndarray,
-             photodiode_on: bool) -> None:
-        """Draw the bird at segment poses ``pos_mm`` (4, 3), ``rot`` (4, 3, 3) into ``fbo``."""
+             photodiode_on: bool | None) -> None:
+        """Draw the bird at segment poses ``pos_mm`` (4, 3), ``rot`` (4, 3, 3) into ``fbo``.
+
+        ``photodiode_on`` None leaves the patch out (the render ring draws it at present).
+        """
         if pos_mm.shape != (4, 3) or rot.shape != (4, 3, 3):
             raise RenderError(f"pose arrays have shapes {pos_mm.shape} and {rot.shape}; "
                               "expected (4, 3) and (4, 3, 3)",
@@ -235,6 +249,7 @@ class PigeonScene:
         bones = self.skeleton.update(pos_mm, rot)
         self._ubo.write(bones)
         fbo.use()
+        self._dirty = self._dirty_for(fbo)
         fbo.scissor = self._dirty.for_bird(fbo, bones) if self.settings.dirty_rect else None
         r, g, b = self._clear_rgb
         fbo.clear(r, g, b, 1.0, depth=1.0)
@@ -243,19 +258,21 @@ class PigeonScene:
         self._lut_ubo.bind_to_uniform_block(1)
         self.vao.render(moderngl.TRIANGLES)
         fbo.scissor = None
-        self._draw_patch(fbo, photodiode_on)
+        self.draw_patch(fbo, photodiode_on)
 
-    def draw_blank(self, fbo: moderngl.Framebuffer, photodiode_on: bool) -> None:
-        """Background and photodiode patch only."""
+    def draw_blank(self, fbo: moderngl.Framebuffer, photodiode_on: bool | None) -> None:
+        """Background and photodiode patch only (``photodiode_on`` None: no patch)."""
         fbo.use()
+        self._dirty = self._dirty_for(fbo)
         fbo.scissor = self._dirty.for_blank(fbo) if self.settings.dirty_rect else None
         r, g, b = self._clear_rgb
         fbo.clear(r, g, b, 1.0, depth=1.0)
         fbo.scissor = None
-        self._draw_patch(fbo, photodiode_on)
+        self.draw_patch(fbo, photodiode_on)
 
-    def _draw_patch(self, fbo: moderngl.Framebuffer, photodiode_on: bool) -> None:
-        if self._patch[2] == 0:
+    def draw_patch(self, fbo: moderngl.Framebuffer, photodiode_on: bool | None) -> None:
+        """The photodiode patch, full white (on) or black (off), not gamma-mapped; None: nothing."""
+        if self._patch[2] == 0 or photodiode_on is None:
             return
         level = 1.0 if photodiode_on else 0.0
         fbo.clear(level, level, level, 1.0, viewport=self._patch)
@@ -270,21 +287,32 @@ class SceneTarget:
     """The drawing half of a ``RenderTarget``, shared by the headless and window targets.
 
     Subclasses set ``self.ctx``, ``self.size_px``, ``self.scene`` (a :class:`PigeonScene`),
-    ``self._fbo`` (the framebuffer drawn into) and ``self._resolved`` (``_fbo`` itself, or
-    its single-sample copy under MSAA) and implement ``present`` and ``close``.
+    ``self.samples``, ``self._fbo`` (the framebuffer drawn into) and ``self._resolved``
+    (``_fbo`` itself, or its single-sample copy under MSAA) and implement ``present``,
+    ``present_slot`` and ``close``.
+
+    Two ways to draw: the serial path (:meth:`draw` / :meth:`draw_blank`, then the
+    subclass's ``present``) and the render-ahead ring (:meth:`start_ring`,
+    :meth:`render_slot`, :meth:`slot_ready`, then ``present_slot``;
+    :mod:`controller.render.render_ring`).
     """
 
     ctx: "moderngl.Context"
     size_px: tuple[int, int]
     scene: PigeonScene
+    samples: int
     _fbo: "moderngl.Framebuffer"
     _resolved: "moderngl.Framebuffer"
+    ring = None  # RenderRing once start_ring() was called
+    _shown = None  # the framebuffer of the last frame drawn or presented
 
     def read_pixels(self) -> np.ndarray:
         """The last drawn frame as (H, W, 3) uint8, top row first (allocates; on request only)."""
-        if self._resolved is not self._fbo:
-            self.ctx.copy_framebuffer(self._resolved, self._fbo)
-        return read_rgb(self._resolved, self.size_px)
+        shown = self._shown or self._fbo
+        if self.samples > 0:
+            self.ctx.copy_framebuffer(self._resolved, shown)
+            shown = self._resolved
+        return read_rgb(shown, self.size_px)
 
     def set_camera(self, view: np.ndarray, proj: np.ndarray) -> None:
         """``view``, ``proj``: (4, 4) float32, column-vector convention."""
@@ -297,7 +325,36 @@ class SceneTarget:
     def draw(self, pos_mm: np.ndarray, rot: np.ndarray, photodiode_on: bool) -> None:
         """Draw the bird at world segment poses ``pos_mm`` (4, 3), ``rot`` (4, 3, 3)."""
         self.scene.draw(self._fbo, pos_mm, rot, photodiode_on)
+        self._shown = self._fbo
 
     def draw_blank(self, photodiode_on: bool) -> None:
         """Background and photodiode patch only."""
         self.scene.draw_blank(self._fbo, photodiode_on)
+        self._shown = self._fbo
+
+    # -- render ahead ----------------------------------------------------------
+    def start_ring(self, n: int) -> None:
+        """Allocate the render-ahead ring: ``n`` framebuffers (slot j goes into j % n)."""
+        from controller.render.render_ring import RenderRing
+        if self.ring is not None:
+            self.ring.release()
+        self.ring = RenderRing(self.ctx, self.scene, self.size_px, n,
+                               lambda: make_framebuffer(self.ctx, self.size_px, self.samples))
+
+    def render_slot(self, slot: int, pos_mm: np.ndarray, rot: np.ndarray, blank: bool) -> None:
+        """Submit slot ``slot``'s frame into its ring framebuffer (no patch; returns at once)."""
+        self.ring.render(slot, pos_mm, rot, blank)
+
+    def slot_ready(self, slot: int, timeout_ns: int = 0) -> bool:
+        """True when slot ``slot``'s frame is complete (a fence poll; waits up to ``timeout_ns``)."""
+        return self.ring.ready(slot, timeout_ns)
+
+    def _finish_slot(self, slot: int, patch_on: bool) -> "moderngl.Framebuffer":
+        fbo = self.ring.finish(slot, patch_on)
+        self._shown = fbo
+        return fbo
+
+    def _release_ring(self) -> None:
+        if self.ring is not None:
+            self.ring.release()
+            self.ring = None

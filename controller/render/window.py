@@ -29,7 +29,6 @@ import warnings
 from dataclasses import dataclass
 
 import moderngl
-import numpy as np
 
 from controller.render.scene import PigeonScene, RenderSettings, SceneTarget, make_framebuffer
 from vpigeon.errors import RenderError
@@ -177,6 +176,16 @@ class WindowTarget(SceneTarget):
         self._glfw.poll_events()
         return stamp
 
+    def present_slot(self, slot: int, patch_on: bool) -> int:
+        """Show ring slot ``slot``: blit its framebuffer, draw the patch on the window, swap."""
+        fbo = self._finish_slot(slot, patch_on)
+        self.ctx.copy_framebuffer(self.ctx.screen, fbo)
+        self._glfw.swap_buffers(self._window)
+        self.ctx.finish()
+        stamp = self._clock.now_ns() if self._clock is not None else time.monotonic_ns()
+        self._glfw.poll_events()
+        return stamp
+
     @property
     def should_close(self) -> bool:
         """True once the window manager asked the window to close."""
@@ -187,6 +196,7 @@ class WindowTarget(SceneTarget):
         if self._closed:
             return
         self._closed = True
+        self._release_ring()
         self.scene.release()
         self.ctx.release()
         self._glfw.destroy_window(self._window)

@@ -1,0 +1,280 @@
+"""The content process: the model steps in its own process (its own GIL), ahead of the display.
+
+:class:`ContentProcess` (the loop's side) starts ``python -m
+controller.content_proc`` with three inherited file descriptors: a ``memfd``
+holding the :class:`controller.content_ring.ContentRing`, one end of a
+``socketpair`` for commands and replies (:mod:`multiprocessing.connection`
+framing), and an ``eventfd`` the loop writes when it has consumed slots.
+The child builds the runtime model and the content engine from the rig
+config. It paces itself by the display schedule, not by the loop: once the
+loop has anchored the session (``anchor``), it keeps every slot due within
+``lead`` slots from now computed (bounded by the ring's capacity), and waits
+(``select`` on the socket and the eventfd, with a timeout at the next slot's
+time) otherwise. So a stalled loop does not stall the content: when the loop
+resumes, the content of the slots it dropped is already there. Before the
+anchor it computes the first ``lead`` slots. Between two slots it applies
+commands, so a mode change takes effect at the next slot it computes, about
+``lead`` slots ahead; it answers with that slot, which the loop logs (replay
+applies the change at the same slot).
+
+Commands (tuples): ``("start", generation, mode, seed, trial_path)``,
+``("anchor", t0_ns, rate_hz)``, ``("mode", request_id, mode, seed, trial_path)``,
+``("stop",)``, ``("close",)``.
+Replies: ``("ready", info)``, ``("started", generation)``,
+``("applied", request_id, slot, model_step)``, ``("error", message, hint)``.
+
+The child runs at the real-time role ``content`` (:mod:`controller.realtime`)
+when the rig config asks for a real-time layout; its garbage collector is
+frozen and off, as in the loop process.
+"""
+
+from __future__ import annotations
+
+import gc
+import mmap
+import os
+import pickle
+import select
+import socket
+import subprocess
+import sys
+import time
+from multiprocessing.connection import Connection
+
+from controller.content_ring import ContentRing, ring_nbytes
+from vpigeon.errors import ModelError, VPigeonError
+
+_START_TIMEOUT_S = 60.0
+
+
+class ContentProcess:
+    """The loop's handle on the content process (same seam as :class:`InlineContent`).
+
+    Parameters
+    ----------
+    cfg : RigConfig
+        The child builds its model and engine from it (pickled to the child).
+    capacity : int
+        Ring slots (the most the child may be ahead of the loop, e.g. during a stall).
+    lead : int
+        Slots the child keeps computed ahead of the display schedule.
+    realtime : dict or None
+        ``{"priority": int, "cpus": list}`` for the child (None: ordinary scheduling).
+    """
+
+    def __init__(self, cfg, capacity: int, lead: int, realtime: dict | None = None):
+        self.capacity = int(capacity)
+        self._memfd = os.memfd_create("vpigeon-content", os.MFD_CLOEXEC)
+        os.ftruncate(self._memfd, ring_nbytes(self.capacity))
+        self._map = mmap.mmap(self._memfd, ring_nbytes(self.capacity))
+        self.ring = ContentRing(self._map, self.capacity)
+        self._wake = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
+        parent, child = socket.socketpair()
+        fds = (self._memfd, child.fileno(), self._wake)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "controller.content_proc", *map(str, fds), str(self.capacity),
+             str(int(lead))],
+            pass_fds=fds, close_fds=True)
+        child.close()
+        self.conn = Connection(parent.detach())
+        self.conn.send((cfg, realtime))
+        self.info = self._expect("ready", _START_TIMEOUT_S)[1]
+        self._generation = 0
+        self._next_request = 0
+        self.applied: list = []
+
+    # -- the seam the loop uses --------------------------------------------------
+    def start(self, mode: str, seed: int, trial) -> None:
+        """New session from slot 0 (waits until the child has reset the ring)."""
+        self._generation += 1
+        self.conn.send(("start", self._generation, mode, int(seed), _trial_path(trial)))
+        self._expect("started", 10.0)
+
+    def anchor(self, t0_ns: int, rate_hz: float) -> None:
+        """The session's slot 0 is due at ``t0_ns``: from now on the child paces by the schedule."""
+        self.conn.send(("anchor", int(t0_ns), float(rate_hz)))
+
+    def set_mode(self, mode: str, seed: int, trial) -> int:
+        """Ask for a mode change at the next slot the child computes; returns a request id.
+
+        The slot it applied at arrives later: :meth:`poll` -> ``applied``.
+        """
+        self._next_request += 1
+        self.conn.send(("mode", self._next_request, mode, int(seed), _trial_path(trial)))
+        self.fill(0)
+        return self._next_request
+
+    def poll(self) -> None:
+        """Take the child's replies (non-blocking); ``applied`` collects ``(request, slot, step)``."""
+        while self.conn.poll(0):
+            self._handle(self._recv())
+
+    def fill(self, up_to: int) -> None:
+        """Wake the child: slots were consumed (it computes ahead by itself)."""
+        try:
+            os.eventfd_write(self._wake, 1)
+        except BlockingIOError:
+            pass
+
+    def stop(self) -> None:
+        self.conn.send(("stop",))
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def close(self) -> None:
+        """Stop the child (a clean ``close``, then SIGKILL after 2 s); free the ring."""
+        if self.proc.poll() is None:
+            try:
+                self.conn.send(("close",))
+                self.proc.wait(2.0)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+                self.proc.wait(2.0)
+        self.conn.close()
+        for fd in (self._wake, self._memfd):
+            os.close(fd)
+        self.ring = None
+        self._map.close()
+
+    # -- replies ---------------------------------------------------------------------
+    def _recv(self):
+        try:
+            return self.conn.recv()
+        except (EOFError, OSError):
+            raise ModelError(f"the content process (pid {self.proc.pid}) died (exit "
+                             f"{self.proc.poll()})", hint="see the log above for its error; "
+                             "restart the daemon") from None
+
+    def _handle(self, reply) -> None:
+        if reply[0] == "applied":
+            self.applied.append(tuple(reply[1:]))
+        elif reply[0] == "error":
+            raise ModelError(f"content process: {reply[1]}", hint=reply[2])
+
+    def _expect(self, kind: str, timeout_s: float):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.conn.poll(min(0.5, max(deadline - time.monotonic(), 0.0))):
+                reply = self._recv()
+                if reply[0] == kind:
+                    return reply
+                self._handle(reply)
+            elif self.proc.poll() is not None:
+                self._recv()  # raises: the child is gone
+        raise ModelError(f"the content process did not answer {kind!r} within {timeout_s:g} s",
+                         hint="the machine may be overloaded; restart the daemon")
+
+
+def _trial_path(trial) -> str | None:
+    return None if trial is None else str(trial.source)
+
+
+# -- the child --------------------------------------------------------------------------
+class _Worker:
+    """Child side: the engine, the ring, the command socket."""
+
+    def __init__(self, conn: Connection, ring: ContentRing, wake_fd: int, lead: int):
+        self.conn, self.ring, self.wake_fd, self.lead = conn, ring, wake_fd, int(lead)
+        self.schedule = None
+        cfg, realtime = conn.recv()
+        from controller.clock import MonotonicClock
+        from controller.parts import open_model
+        from controller.session_factory import SessionFactory
+        if realtime:
+            from controller.realtime import apply_role
+            apply_role("content", realtime.get("priority", 0), realtime.get("cpus"))
+        self.clock = MonotonicClock()
+        self.factory = SessionFactory(cfg, open_model(cfg), None, with_log=False)
+        self.engine = None
+        self.running = True
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        conn.send(("ready", {"fps": self.factory.model_fps, "order": self.factory.order,
+                             "pid": os.getpid()}))
+
+    def _trial(self, path):
+        from controller.trial import load_trial
+        return None if path is None else load_trial(path)
+
+    def command(self, msg) -> None:
+        kind = msg[0]
+        if kind == "start":
+            _, generation, mode, seed, trial = msg
+            self.engine, self.schedule = self.factory.engine(), None
+            self.engine.set_mode(mode, seed, self._trial(trial))
+            self.ring.reset(generation)
+            self.conn.send(("started", generation))
+        elif kind == "anchor":
+            from controller.schedule import FrameSchedule
+            self.schedule = FrameSchedule(msg[1], msg[2])
+        elif kind == "mode":
+            _, request, mode, seed, trial = msg
+            self.engine.set_mode(mode, seed, self._trial(trial))
+            self.conn.send(("applied", request, self.ring.produced, self.engine.steps))
+        elif kind == "stop":
+            self.engine = None
+        elif kind == "close":
+            self.running = False
+
+    def _wanted(self, now_ns: int) -> int:
+        """Slots that should exist now: those due within ``lead`` slots (the first ``lead`` before
+        the anchor), within the ring's room."""
+        ring = self.ring
+        room = ring.consumed + ring.capacity
+        if self.schedule is None:
+            return min(room, self.lead)
+        due = self.schedule.slots_due_by(now_ns + self.lead * self.schedule.period_ns)
+        return min(room, max(due, self.lead))
+
+    def _timeout_s(self) -> float:
+        """Until the next slot is wanted by the schedule (0.1 s at most)."""
+        if self.engine is None or self.schedule is None:
+            return 0.1
+        next_due = self.schedule.deadline_ns(self.ring.produced - self.lead)
+        return min(0.1, max(0.0, (next_due - self.clock.now_ns()) * 1e-9))
+
+    def run(self) -> None:
+        while self.running:
+            while self.conn.poll(0):
+                self._guarded(self.command, self.conn.recv())
+            if self.engine is not None and self.ring.produced < self._wanted(self.clock.now_ns()):
+                k = self.ring.produced
+                self._guarded(self.engine.advance_to_slot, k)
+                if self.engine is not None:
+                    self.ring.write(k, self.engine, self.clock.now_ns())
+                continue
+            select.select([self.conn.fileno(), self.wake_fd], [], [], self._timeout_s())
+            try:
+                os.eventfd_read(self.wake_fd)
+            except BlockingIOError:
+                pass
+
+    def _guarded(self, fn, *args) -> None:
+        try:
+            fn(*args)
+        except VPigeonError as exc:
+            self.engine = None
+            self.conn.send(("error", str(exc), exc.hint))
+        except Exception as exc:  # a model fault: report it, stop computing
+            self.engine = None
+            self.conn.send(("error", f"{type(exc).__name__}: {exc}", "restart the daemon"))
+
+
+def main(argv: list[str]) -> int:
+    memfd, sock_fd, wake_fd, capacity, lead = (int(a) for a in argv)
+    buf = mmap.mmap(memfd, ring_nbytes(capacity))
+    conn = Connection(sock_fd)
+    try:
+        _Worker(conn, ContentRing(buf, capacity), wake_fd, lead).run()
+    except (EOFError, OSError, pickle.UnpicklingError):
+        return 0  # the loop went away: nothing to do
+    except VPigeonError as exc:
+        conn.send(("error", str(exc), exc.hint))
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
