@@ -13,8 +13,9 @@ probes add them without touching the loop:
   slot, stores the model time, the *log enqueue* time (``slot()`` to
   ``commit()``: filling the record) and the loop thread's CPU time since the
   previous slot (``time.thread_time_ns``, spin-wait included);
-- :class:`MemorySampler` reads the process RSS from ``/proc/self/statm``
-  twice a second on its own thread; optionally (``--tracemalloc``: it slows
+- :class:`MemorySampler` reads the RSS of this process (plus the content
+  process's, given its pid) from ``/proc/*/statm`` twice a second on its own
+  thread; optionally (``--tracemalloc``: it slows
   every allocation, so it is off by default) it snapshots ``tracemalloc``
   after the warm-up and at the end and reports the lines that grew.
 
@@ -122,13 +123,15 @@ class TimedRing(FrameRing):
 
 
 class MemorySampler:
-    """RSS of this process every ``interval_s`` seconds, on a daemon thread.
+    """RSS of this process (and of ``pids``) every ``interval_s`` seconds, on a daemon thread.
 
     Parameters
     ----------
     max_samples : int
         Capacity of the preallocated sample arrays.
     interval_s : float
+    pids : list of int
+        Other processes whose RSS is added (the content process).
 
     Attributes
     ----------
@@ -136,7 +139,8 @@ class MemorySampler:
         Sample times (monotonic ns) and RSS; ``n`` samples are valid.
     """
 
-    def __init__(self, max_samples: int, interval_s: float = 0.5, trace_after_s: float | None = None):
+    def __init__(self, max_samples: int, interval_s: float = 0.5, trace_after_s: float | None = None,
+                 pids: list | None = None):
         self.trace_after_s = trace_after_s
         self._warm_snapshot = None
         self._warm_traced = 0
@@ -146,6 +150,7 @@ class MemorySampler:
         self.interval_s = float(interval_s)
         self._stop = threading.Event()
         self._fd = os.open("/proc/self/statm", os.O_RDONLY)
+        self._other_fds = [os.open(f"/proc/{pid}/statm", os.O_RDONLY) for pid in pids or ()]
         self._thread = threading.Thread(target=self._run, name="bench-rss", daemon=True)
 
     def start(self) -> "MemorySampler":
@@ -159,7 +164,8 @@ class MemorySampler:
     def sample(self) -> None:
         if self.n < len(self.t_ns):
             self.t_ns[self.n] = time.monotonic_ns()
-            self.rss_bytes[self.n] = current_rss_bytes(self._fd)
+            self.rss_bytes[self.n] = current_rss_bytes(self._fd) + sum(
+                _rss_or_zero(fd) for fd in self._other_fds)
             self.n += 1
 
     def _run(self) -> None:
@@ -188,7 +194,8 @@ class MemorySampler:
         self._stop.set()
         self._thread.join(timeout=5.0)
         self.sample()
-        os.close(self._fd)
+        for fd in (self._fd, *self._other_fds):
+            os.close(fd)
         return self.t_ns[:self.n].copy(), self.rss_bytes[:self.n].copy()
 
 
@@ -200,6 +207,13 @@ def current_rss_bytes(fd: int | None = None) -> int:
     else:
         data = os.pread(fd, 128, 0)
     return int(data.split()[1]) * _PAGE_BYTES
+
+
+def _rss_or_zero(fd: int) -> int:
+    try:
+        return current_rss_bytes(fd)
+    except (OSError, ValueError, IndexError):  # the other process has ended
+        return 0
 
 
 def peak_rss_bytes() -> int:

@@ -1,38 +1,40 @@
-"""Figures of a benchmark run (rig loop or naive loop), ours/naive ratios, the table.
+"""Figures of a benchmark run, ours/baseline ratios, the targets and the readable table.
 
-A *run* is the dict of :func:`benchmarks.rig_loop.collect` (per-slot arrays);
-:func:`summarize` turns it into JSON-ready figures:
+A *run* is the dict of :func:`benchmarks.rig_loop.collect` (per-slot arrays)
+or :func:`benchmarks.naive_loop.run_naive`; :func:`summarize` turns it into
+JSON-ready figures:
 
-- ``stages``: per stage (model, post_process, render, present, sync_enqueue,
-  log_enqueue), percentiles over the presented frames; ``render_and_present``
-  is their sum for render + present (the rig's ``render`` only issues the GL
-  commands and its ``present`` waits for them, ``glFinish``; the naive loop's
-  ``render`` is draw + ``glFinish`` and its ``present`` the readback, so only
-  the sum compares like with like);
-- ``lateness``: wake - deadline over every slot; ``lateness_after_wait``
-  over the slots the loop reached early (the previous record was committed
-  before this slot's deadline): the clock's wake-up precision alone, without
-  the overruns of earlier frames; ``overruns``: frames whose work took
-  longer than a period;
-- ``frame_work``: started -> record committed (presented frames);
-- ``cpu_per_frame``: loop-thread CPU time per slot, and the process mean;
-- ``dropped``: the loop's own count (skipped slots) and, comparable between
-  loops, ``grid_slots_without_new_frame`` (120 Hz display slots from the
-  first deadline to the last presentation in which no new frame was presented);
-- ``memory``: peak RSS, RSS after warm-up and at the end, the growth and its
-  slope after warm-up.
+- ``present_lateness``: ``presented - scheduled`` over the presented frames
+  (what the bird meets); ``late``: frames presented more than one period
+  after their deadline; ``wake_lateness``: the loop's wake-up - deadline (a
+  diagnostic of the clock, not the figure that counts);
+- ``pulse_to_edge``: the device's pulse edge (ACK time mapped to the host
+  clock) - the moment ``send_pulse`` returned; ``present_to_edge``: edge -
+  present;
+- ``stages``: per stage of the variant (serial: model, post-process, render,
+  present inside the slot; pipelined: content lead and render lead before the
+  deadline, render, present; both: pulse, log enqueue), over presented frames;
+- ``cpu_per_frame``: loop-thread CPU per slot; process means (this process
+  and the content process);
+- ``dropped``: the loop's skipped slots, by reason, and
+  ``grid_slots_without_new_frame`` (120 Hz slots from the first deadline to
+  the last presentation in which no new frame was presented; comparable with
+  the naive loop);
+- ``memory``: peak RSS, RSS after warm-up and at the end (this process plus
+  the content process), the growth and its slope after warm-up.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-STAGES = ("model", "post_process", "render", "present", "sync_enqueue", "log_enqueue",
-          "render_and_present")
 STATS = ("median_us", "p99_us", "p99_9_us", "max_us")
-#: targets of issue 9
-LATENESS_P99_9_TARGET_US = 100.0
+#: targets of issue 13 (present lateness, pulse -> edge, memory), on this 2-core VM
+PRESENT_P99_TARGET_US = 1000.0
+PRESENT_P99_9_TARGET_US = 2000.0
+PULSE_EDGE_P99_TARGET_US = 1000.0
 MEMORY_GROWTH_TOLERANCE_BYTES = 1 << 20
+_RATIO_FIGURES = ("present_lateness", "wake_lateness", "pulse_to_edge", "present_to_edge", "cpu_per_frame")
 
 
 def percentiles_us(ns: np.ndarray) -> dict:
@@ -74,12 +76,22 @@ def memory_figures(rss_t_ns: np.ndarray, rss_bytes: np.ndarray, warmup_s: float,
     return out
 
 
-def _lateness_after_wait(run: dict) -> np.ndarray:
-    """Wake - deadline (ns) of the presented slots whose previous slot ended before their deadline."""
-    started, scheduled = run["started_ns"], run["scheduled_ns"]
-    prev_end = started[:-1] + run["work_ns"][:-1]
-    ok = (prev_end < scheduled[1:]) & ~run["dropped"][1:] & ~run["dropped"][:-1]
-    return (started[1:] - scheduled[1:])[ok]
+def _drop_reasons(run: dict) -> dict:
+    from controller.records import DropReason
+    reasons = run.get("drop_reason")
+    if reasons is None:
+        return {}
+    codes, counts = np.unique(reasons[run["dropped"]], return_counts=True)
+    return {DropReason(int(c)).name.lower(): int(n) for c, n in zip(codes, counts)}
+
+
+def _edges(run: dict, shown: np.ndarray) -> tuple[dict, dict]:
+    edge = run.get("edge_ns")
+    if edge is None:
+        return percentiles_us(np.zeros(0)), percentiles_us(np.zeros(0))
+    ok = shown & (edge >= 0)
+    return (percentiles_us((edge - run["pulse_ns"])[ok]),
+            percentiles_us((edge - run["presented_ns"])[ok]))
 
 
 def summarize(run: dict, period_ns: int) -> dict:
@@ -87,17 +99,19 @@ def summarize(run: dict, period_ns: int) -> dict:
     shown = ~run["dropped"]
     n = len(run["scheduled_ns"])
     totals = run["totals"]
-    stages = {**run["stages"], "render_and_present": run["stages"]["render"] + run["stages"]["present"]}
+    lateness = (run["presented_ns"] - run["scheduled_ns"])[shown]
+    pulse_to_edge, present_to_edge = _edges(run, shown)
+    cpu_s = totals["process_cpu_s"] + totals.get("content_process_cpu_s", 0.0)
     return {
-        "frames": int(n), "presented": int(shown.sum()),
-        "stages": {s: percentiles_us(stages[s][shown]) for s in STAGES},
-        "lateness": percentiles_us(run["started_ns"] - run["scheduled_ns"]),
-        "lateness_after_wait": percentiles_us(_lateness_after_wait(run)),
-        "overruns": int((run["work_ns"][shown] > period_ns).sum()),
-        "frame_work": percentiles_us(run["work_ns"][shown]),
+        "frames": int(n), "presented": int(shown.sum()), "late": int((lateness > period_ns).sum()),
+        "present_lateness": percentiles_us(lateness),
+        "wake_lateness": percentiles_us((run["started_ns"] - run["scheduled_ns"])[shown]),
+        "pulse_to_edge": pulse_to_edge, "present_to_edge": present_to_edge,
+        "stages": {s: percentiles_us(v[shown]) for s, v in run["stages"].items()},
         "cpu_per_frame": {**percentiles_us(run["cpu_ns"]),
-                          "process_mean_us": totals["process_cpu_s"] * 1e6 / max(n, 1)},
-        "dropped": {"loop_skipped": int((~shown).sum()),
+                          "process_mean_us": totals["process_cpu_s"] * 1e6 / max(n, 1),
+                          "processes_mean_us": cpu_s * 1e6 / max(n, 1)},
+        "dropped": {"loop_skipped": int((~shown).sum()), "by_reason": _drop_reasons(run),
                     "grid_slots_without_new_frame": grid_slots_without_new_frame(
                         run["scheduled_ns"], run["presented_ns"], period_ns)},
         "memory": {**memory_figures(run["rss_t_ns"], run["rss_bytes"], run["warmup_s"],
@@ -112,33 +126,41 @@ def _ratio(a, b):
     return float(a) / float(b)
 
 
-def ratios(ours: dict, naive: dict) -> dict:
-    """ours / naive for every figure that both have (None where naive is 0 or missing)."""
-    out = {"stages": {s: {k: _ratio(ours["stages"][s][k], naive["stages"][s][k]) for k in STATS}
-                      for s in STAGES}}
-    for fig in ("lateness", "lateness_after_wait", "frame_work", "cpu_per_frame"):
-        out[fig] = {k: _ratio(ours[fig][k], naive[fig][k]) for k in STATS}
-    out["cpu_per_frame"]["process_mean_us"] = _ratio(ours["cpu_per_frame"]["process_mean_us"],
-                                                     naive["cpu_per_frame"]["process_mean_us"])
-    d_o, d_n = ours["dropped"], naive["dropped"]
-    out["dropped"] = {"grid_slots_without_new_frame": _ratio(d_o["grid_slots_without_new_frame"],
-                                                             d_n["grid_slots_without_new_frame"])}
-    out["memory"] = {k: _ratio(ours["memory"][k], naive["memory"][k])
+def ratios(ours: dict, base: dict) -> dict:
+    """ours / base for every figure that both have (None where base is 0 or missing)."""
+    common = sorted(set(ours["stages"]) & set(base["stages"]))
+    out = {"stages": {s: {k: _ratio(ours["stages"][s][k], base["stages"][s][k]) for k in STATS}
+                      for s in common}}
+    for fig in _RATIO_FIGURES:
+        out[fig] = {k: _ratio(ours[fig][k], base[fig][k]) for k in STATS}
+    for key in ("process_mean_us", "processes_mean_us"):
+        out["cpu_per_frame"][key] = _ratio(ours["cpu_per_frame"][key], base["cpu_per_frame"][key])
+    out["dropped"] = {k: _ratio(ours["dropped"][k], base["dropped"][k])
+                      for k in ("loop_skipped", "grid_slots_without_new_frame")}
+    out["memory"] = {k: _ratio(ours["memory"][k], base["memory"][k])
                      for k in ("peak_rss_bytes", "growth_after_warmup_bytes")}
     return out
 
 
-def targets(ours: dict) -> dict:
-    """Issue 9's targets for one rig run: reached (bool) and the measured figure."""
-    dropped = ours["dropped"]["loop_skipped"]
-    late = ours["lateness"]["p99_9_us"]
-    growth = ours["memory"]["growth_after_warmup_bytes"]
+def targets(v: dict) -> dict:
+    """Issue 13's targets for one rig run: reached (bool) and the measured figure."""
+    dropped = v["dropped"]["loop_skipped"]
+    lat, edge = v["present_lateness"], v["pulse_to_edge"]
+    growth = v["memory"]["growth_after_warmup_bytes"]
+
+    def le(value, limit):
+        return value is not None and value <= limit
+
     return {"zero_dropped": {"reached": dropped == 0, "dropped": dropped},
-            "lateness_p99_9_le_100us": {"reached": late is not None and late <= LATENESS_P99_9_TARGET_US,
-                                        "p99_9_us": late},
-            "no_memory_growth": {"reached": growth is not None and growth <= MEMORY_GROWTH_TOLERANCE_BYTES,
-                                 "growth_after_warmup_bytes": growth,
-                                 "tolerance_bytes": MEMORY_GROWTH_TOLERANCE_BYTES}}
+            "present_lateness_p99_le_1ms": {"reached": le(lat["p99_us"], PRESENT_P99_TARGET_US),
+                                            "p99_us": lat["p99_us"]},
+            "present_lateness_p99_9_le_2ms": {"reached": le(lat["p99_9_us"], PRESENT_P99_9_TARGET_US),
+                                              "p99_9_us": lat["p99_9_us"]},
+            "pulse_to_edge_p99_le_1ms": {"reached": le(edge["p99_us"], PULSE_EDGE_P99_TARGET_US),
+                                         "p99_us": edge["p99_us"]},
+            "memory_growth_le_1MiB": {"reached": le(growth, MEMORY_GROWTH_TOLERANCE_BYTES),
+                                      "growth_after_warmup_bytes": growth,
+                                      "tolerance_bytes": MEMORY_GROWTH_TOLERANCE_BYTES}}
 
 
 def _fmt(v) -> str:
@@ -153,26 +175,30 @@ def _rows(name: str, a: dict, b: dict | None, r: dict | None) -> str:
     return f"{name:22s} {cells}"
 
 
-def format_table(label: str, ours: dict, naive: dict | None = None, ratio: dict | None = None) -> str:
-    """Readable table (µs): ours (median p99 p99.9 max) | naive | ratio (median, p99.9)."""
+def format_table(label: str, ours: dict, base: dict | None = None, ratio: dict | None = None,
+                 base_name: str = "serial") -> str:
+    """Readable table (µs): ours (median p99 p99.9 max) | base | ratio (median, p99.9)."""
     head = f"{'':22s} {'median':>9s} {'p99':>9s} {'p99.9':>9s} {'max':>9s}"
-    if naive is not None:
-        head += "  | naive: median / p99 / p99.9 / max     | ours/naive med, p99.9"
+    if base is not None:
+        head += f"  | {base_name}: median / p99 / p99.9 / max  | ours/{base_name} med, p99.9"
     lines = [f"== {label} (µs) ==", head]
-    for s in STAGES:
-        lines.append(_rows(s, ours["stages"][s], naive and naive["stages"][s],
-                           ratio and ratio["stages"][s]))
-    for fig in ("frame_work", "lateness", "lateness_after_wait", "cpu_per_frame"):
-        lines.append(_rows(fig, ours[fig], naive and naive[fig], ratio and ratio[fig]))
+    for fig in _RATIO_FIGURES:
+        lines.append(_rows(fig, ours[fig], base and base[fig], ratio and ratio[fig]))
+    for s in ours["stages"]:
+        in_base = base is not None and s in base["stages"]
+        lines.append(_rows(f"stage {s}", ours["stages"][s], base["stages"][s] if in_base else None,
+                           ratio["stages"][s] if in_base and ratio else None))
     d, m = ours["dropped"], ours["memory"]
-    line = (f"frames {ours['frames']}, presented {ours['presented']}, dropped (loop) {d['loop_skipped']}, "
-            f"display slots without a new frame {d['grid_slots_without_new_frame']}")
-    if naive is not None:
-        line += f" (naive: {naive['dropped']['grid_slots_without_new_frame']} of {naive['frames']} frames)"
+    reasons = ", ".join(f"{k} {n}" for k, n in d["by_reason"].items()) or "none"
+    line = (f"frames {ours['frames']}, presented {ours['presented']}, dropped {d['loop_skipped']} "
+            f"({reasons}), late {ours['late']}, display slots without a new frame "
+            f"{d['grid_slots_without_new_frame']}")
+    if base is not None:
+        line += f" ({base_name}: dropped {base['dropped']['loop_skipped']} of {base['frames']})"
     lines.append(line)
     lines.append(f"peak RSS {m['peak_rss_bytes'] / 2**20:.1f} MiB, growth after warm-up "
-                 f"{_mib(m['growth_after_warmup_bytes'])}, process CPU per frame "
-                 f"{ours['cpu_per_frame']['process_mean_us']:.0f} us")
+                 f"{_mib(m['growth_after_warmup_bytes'])}, CPU per frame {ours['cpu_per_frame']['process_mean_us']:.0f}"
+                 f" us (+ content process: {ours['cpu_per_frame']['processes_mean_us']:.0f} us)")
     return "\n".join(lines)
 
 

@@ -1,17 +1,20 @@
-"""``vpigeon bench``: the full rig loop against the naive loop, with where every microsecond goes.
+"""``vpigeon bench``: the pipelined rig loop against the serial loop, with where every microsecond goes.
 
 Runs, one after the other in this process, for the same resolution, mode and device:
 
-- ``ours``: the real rig loop (:mod:`benchmarks.rig_loop`: bundled paper-size
-  model, headless EGL render target, sync device, session log on);
-- ``ours_fifo``: the same with the loop thread in SCHED_FIFO (with ``--load``,
-  or ``--fifo on|both``; only where the OS permits it: the JSON says);
-- ``naive``: :mod:`benchmarks.naive_loop`, for ``--naive-seconds``.
+- ``ours``: the real rig loop as ``vpigeon run`` runs it (:mod:`benchmarks.rig_loop`:
+  bundled paper-size model in the content process, frames rendered
+  ``--render-ahead`` slots ahead, headless EGL target, sync device, session log);
+- ``serial``: the same parts with ``loop.render_ahead = 0``, the first-wave
+  serial loop (the baseline: ``ratios.ours`` is ours / serial);
+- ``naive``: :mod:`benchmarks.naive_loop`, for ``--naive-seconds`` (default 0: not run).
 
-With ``--load N``, N CPU-burning processes run beside every variant. Output:
-a readable table, ``--json FILE`` (every figure, ours/naive ratios, the
-targets of issue 9, the machine) and a PNG next to it (histograms and time
-series of frame work and lateness, deadlines marked).
+``--fifo on`` runs both with the real-time layout (:mod:`controller.realtime`;
+only where the OS permits SCHED_FIFO: the JSON says); ``--load N`` runs N
+CPU-burning processes (ordinary priority) beside every variant. Output: a
+readable table, ``--json FILE`` (every figure, the ratios, the targets of
+issue 13, the machine) and a PNG next to it (present lateness histograms and
+time series, the period marked).
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import platform
 import tempfile
 import time
 from pathlib import Path
+
+from tqdm import tqdm
 
 from benchmarks import report
 from benchmarks.devices import DEVICE_KINDS, device_url
@@ -43,12 +48,18 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("generate", "playback"), default="generate",
                    help="generate, or playback + fill-in of a synthetic trial (default generate)")
     p.add_argument("--load", type=int, default=0, help="CPU-burning processes beside the rig (default 0)")
-    p.add_argument("--fifo", choices=("off", "on", "both"), default=None,
-                   help="loop thread in SCHED_FIFO: off, on, or both variants (default: both with --load, else off)")
+    p.add_argument("--fifo", choices=("off", "on"), default="off",
+                   help="the real-time layout (SCHED_FIFO by role) for every variant (default off)")
+    p.add_argument("--render-ahead", type=int, default=2,
+                   help="frames rendered ahead by the pipelined loop (default 2)")
+    p.add_argument("--content", choices=("process", "inline"), default="process",
+                   help="the pipelined loop's content source (default: its own process)")
+    p.add_argument("--variants", default="ours,serial",
+                   help="comma-separated variants to run: ours, serial (default both)")
     p.add_argument("--device", choices=DEVICE_KINDS, default="sim",
                    help="sim:// (in-process) or host (C firmware host build on a pty)")
-    p.add_argument("--naive-seconds", type=float, default=None,
-                   help="naive-loop length (default min(seconds, 60); 0 = no naive run)")
+    p.add_argument("--naive-seconds", type=float, default=0.0,
+                   help="also run the naive loop this long (default 0: not run)")
     p.add_argument("--json", help="write every figure to this JSON file (the PNG goes next to it)")
     p.add_argument("--raw", help="also save every per-slot array to this .npz (to recompute figures)")
     p.add_argument("--out", help="folder for the session logs (default: a temporary folder)")
@@ -114,36 +125,40 @@ def bundle_info() -> dict:
 
 
 def _variants(args) -> list[tuple[str, int]]:
-    fifo = args.fifo or ("both" if args.load else "off")
-    out = [] if fifo == "on" else [("ours", 0)]
-    if fifo in ("on", "both"):
-        out.append(("ours_fifo", FIFO_PRIORITY))
-    return out
+    """(name, render_ahead) of each variant asked for."""
+    table = {"ours": args.render_ahead, "serial": 0}
+    names = [n.strip() for n in args.variants.split(",") if n.strip()]
+    unknown = [n for n in names if n not in table]
+    if unknown or not names:
+        raise ConfigError(f"--variants {args.variants!r}: unknown {', '.join(unknown) or 'empty list'}",
+                          hint="use --variants ours,serial (or one of them)")
+    return [(n, table[n]) for n in names]
 
 
 def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
     """Run every variant; returns (raw runs, summaries, run info)."""
     size = parse_resolution(args.resolution)
     trial = Path(args.trial) if args.trial else (make_trial(work_dir) if args.mode == "playback" else None)
-    warmup_s = min(5.0, args.seconds / 5)
-    naive_s = min(args.seconds, 60.0) if args.naive_seconds is None else args.naive_seconds
+    warmup_s = min(120.0, args.seconds / 5)  # 10-minute runs: growth between minute 2 and minute 10
     permitted = fifo_permitted(FIFO_PRIORITY)
-    runs, info = {}, {"fifo_permitted": permitted, "warmup_s": warmup_s, "naive_seconds": naive_s}
+    prio = FIFO_PRIORITY if args.fifo == "on" and permitted is True else 0
+    runs, info = {}, {"fifo_permitted": permitted, "fifo": args.fifo, "loop_priority": prio,
+                      "warmup_s": warmup_s, "naive_seconds": args.naive_seconds}
+    if args.fifo == "on" and permitted is not True:
+        info["fifo_refused"] = f"SCHED_FIFO not permitted ({permitted}); ran with ordinary scheduling"
+    variants = _variants(args)
     with CpuBurners(args.load), device_url(args.device) as url:
         info["sync_url"] = url
-        for name, prio in _variants(args):
-            if prio and permitted is not True:
-                info[f"{name}_skipped"] = f"SCHED_FIFO not permitted ({permitted})"
-                continue
-            spec = RunSpec(args.seconds, size, args.mode, trial, url, prio, samples=args.samples,
-                           trace_memory=args.tracemalloc)
+        for name, ahead in tqdm(variants, desc="bench variants", unit="variant", disable=None):
+            spec = RunSpec(args.seconds, size, args.mode, trial, url, prio, ahead, samples=args.samples,
+                           trace_memory=args.tracemalloc, content=args.content)
             runs[name] = run_rig(spec, work_dir / name, warmup_s)
         info["gl"] = next(iter(runs.values()))["totals"]["render"] if runs else None
-    if naive_s > 0:
+    if args.naive_seconds > 0:
         with CpuBurners(args.load), device_url(args.device) as url:
-            runs["naive"] = run_naive(naive_s, size, args.mode, _load_trial(trial), url,
+            runs["naive"] = run_naive(args.naive_seconds, size, args.mode, _load_trial(trial), url,
                                       work_dir / "naive", samples=args.samples,
-                                      warmup_s=min(5.0, naive_s / 5))
+                                      warmup_s=min(5.0, args.naive_seconds / 5))
     period = FrameSchedule(0, 120.0).period_ns
     return runs, {name: report.summarize(r, period) for name, r in runs.items()}, info
 
@@ -156,15 +171,20 @@ def _load_trial(trial):
 
 
 def build_report(args, argv: list[str], summaries: dict, info: dict) -> dict:
-    naive = summaries.get("naive")
-    ours_names = [n for n in summaries if n != "naive"]
+    serial = summaries.get("serial")
+    rig_names = [n for n in summaries if n != "naive"]
+    ratios = {}
+    if serial is not None and "ours" in summaries:
+        ratios["ours"] = report.ratios(summaries["ours"], serial)
+    if "naive" in summaries:
+        ratios.update({f"{n}_vs_naive": report.ratios(summaries[n], summaries["naive"]) for n in rig_names})
     return {
-        "format": "vpigeon-bench-rig", "version": 1, "command": " ".join(argv),
+        "format": "vpigeon-bench-rig", "version": 2, "command": " ".join(argv),
         "spec": {"seconds": args.seconds, "resolution": args.resolution, "mode": args.mode,
-                 "load": args.load, "device": args.device, "rate_hz": 120.0, "samples": args.samples},
+                 "load": args.load, "device": args.device, "rate_hz": 120.0, "samples": args.samples,
+                 "fifo": args.fifo, "render_ahead": args.render_ahead, "content": args.content},
         "machine": machine(info.get("gl")), "bundle": bundle_info(), "info": info, "variants": summaries,
-        "ratios": {n: report.ratios(summaries[n], naive) for n in ours_names} if naive else {},
-        "targets": {n: report.targets(summaries[n]) for n in ours_names},
+        "ratios": ratios, "targets": {n: report.targets(summaries[n]) for n in rig_names},
     }
 
 
@@ -180,14 +200,16 @@ def main(argv: list[str]) -> int:
         json_path = Path(args.json) if args.json else None
         png = (json_path.with_suffix(".png") if json_path else
                Path(f"bench-{args.mode}-{args.resolution}-{started}.png"))
-        result["png"] = str(plot_runs(runs, sched.period_ns, sched.threshold_ns, label, png))
-    naive = summaries.get("naive")
+        result["png"] = str(plot_runs(runs, sched.period_ns, label, png))
+    serial = summaries.get("serial")
     for name, s in summaries.items():
-        if name != "naive":
-            print(report.format_table(f"{name}: {label}", s, naive, result["ratios"].get(name)))
-            print("targets:", json.dumps(result["targets"][name]))
-    if naive is not None:
-        print(report.format_table(f"naive: {label} ({info['naive_seconds']:g} s)", naive))
+        if name == "naive":
+            continue
+        base = serial if name == "ours" else None
+        print(report.format_table(f"{name}: {label}", s, base, result["ratios"].get(name)))
+        print("targets:", json.dumps(result["targets"][name]))
+    if "naive" in summaries:
+        print(report.format_table(f"naive: {label} ({info['naive_seconds']:g} s)", summaries["naive"]))
     print(f"SCHED_FIFO permitted: {info['fifo_permitted']}; GL: {(info.get('gl') or {}).get('renderer')}")
     if json_path:
         json_path.parent.mkdir(parents=True, exist_ok=True)

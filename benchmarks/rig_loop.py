@@ -1,19 +1,21 @@
-"""Run the real rig loop for a benchmark: daemon parts, session log on, probes attached.
+"""Run the real rig loop for a benchmark: the daemon's parts and layout, session log on, probes attached.
 
-:func:`run_rig` opens the parts the way ``vpigeon run`` does
-(:func:`controller.parts.open_model`, ``open_target``, ``open_device``,
-:class:`controller.session_factory.SessionFactory`, :class:`controller.loop.RigLoop`),
-starts one session for the configured duration and runs the loop in the
-calling thread until the session ends. The per-slot timestamps are read back
-from the session log; the probes (:mod:`benchmarks.probes`) add the model
-step, log enqueue and loop-thread CPU time per slot.
+:func:`run_rig` opens the rig with :func:`controller.daemon.open_rig` (the
+same parts, in the same order, as ``vpigeon run``), applies the same real-time
+layout (:func:`controller.realtime.enter_realtime`), starts one session for
+the configured duration and runs the loop in the calling thread until it
+ends. Every per-slot timestamp is read back from the session log (scheduled,
+woke, pose ready, render submitted / seen finished, presented, pulse sent,
+the device's pulse edge mapped to host time); the probes add the model step
+(serial loop only: the pipelined loop's model runs in the content process),
+the record-fill time and the loop thread's CPU time per slot, and the RSS of
+this process plus the content process.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import sqlite3
 import time
 from pathlib import Path
 
@@ -21,10 +23,7 @@ import numpy as np
 
 from benchmarks.probes import MemorySampler, TimedModel, TimedRing, peak_rss_bytes
 from controller import config as rig_config
-from controller.clock import MonotonicClock
-from controller.parts import open_device, open_model, open_target
-from controller.session_factory import SessionFactory
-from controller.loop import RigLoop
+from controller.daemon import open_rig
 from controller.realtime import enter_realtime, leave_realtime
 from controller.session_read import read_frames
 
@@ -46,12 +45,16 @@ class RunSpec:
     sync_url : str
         Sync device URL.
     fifo_priority : int
-        SCHED_FIFO priority of the loop thread (0 = ordinary scheduling).
+        SCHED_FIFO priority of the loop thread, the other roles below it (0 = ordinary scheduling).
+    render_ahead : int
+        ``loop.render_ahead``: 0 is the serial loop, K >= 1 the pipeline.
     rate_hz : float
     samples : int
         MSAA samples of the render target.
     trace_memory : bool
         Also trace allocations with ``tracemalloc`` (slower; growth after warm-up by line).
+    content : str
+        ``loop.content`` (``"process"`` or ``"inline"``) for K >= 1.
     """
 
     seconds: float
@@ -60,9 +63,11 @@ class RunSpec:
     trial: Path | None
     sync_url: str
     fifo_priority: int = 0
+    render_ahead: int = 2
     rate_hz: float = 120.0
     samples: int = 0
     trace_memory: bool = False
+    content: str = "process"
 
 
 def rig_table(spec: RunSpec, work_dir: Path) -> dict:
@@ -74,6 +79,7 @@ def rig_table(spec: RunSpec, work_dir: Path) -> dict:
         "sync": {"url": spec.sync_url, "display_latency_ms": 4.0},
         "session": {"log_dir": str(work_dir / "sessions"), "mode": spec.mode,
                     "trial": str(spec.trial) if spec.trial else ""},
+        "loop": {"render_ahead": spec.render_ahead, "content": spec.content},
         "realtime": {"fifo_priority": spec.fifo_priority},
         "control": {"socket": str(work_dir / "bench.sock")},
     }
@@ -82,7 +88,7 @@ def rig_table(spec: RunSpec, work_dir: Path) -> dict:
 class _ProbedFactory:
     """The daemon's session factory, with the session's ring swapped for a :class:`TimedRing`."""
 
-    def __init__(self, factory: SessionFactory, model: TimedModel, n_slots: int):
+    def __init__(self, factory, model, n_slots: int):
         self.factory, self.model, self.n_slots = factory, model, n_slots
         self.ring: TimedRing | None = None
         self.log_path: Path | None = None
@@ -95,41 +101,62 @@ class _ProbedFactory:
         return run
 
 
+class _NoModel:
+    """Probe stand-in when the model runs in the content process (no model time in this process)."""
+
+    @staticmethod
+    def take_ns() -> int:
+        return 0
+
+
 def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
     """Run one session of the real loop; returns per-slot arrays and run totals (see :func:`collect`)."""
     work_dir.mkdir(parents=True, exist_ok=True)
     cfg = rig_config.from_dict(rig_table(spec, work_dir), base_dir=work_dir, source="<bench>")
-    clock = MonotonicClock(cfg.loop.spin_us * 1000)
     n_slots = int(round(spec.seconds * spec.rate_hz))
-    model = TimedModel(open_model(cfg))
-    parts = [open_target(cfg, clock)]
+    parts: list = []
     try:
-        parts.append(open_device(cfg))
-        target, device = parts
-        factory = _ProbedFactory(SessionFactory(cfg, model, device), model, n_slots)
-        loop = RigLoop(clock, target, device, factory, factory.factory.resolve_mode)
-        loop.submit("start", {"mode": spec.mode, "seed": 7, "seconds": spec.seconds,
-                              "trial": str(spec.trial) if spec.trial else None})
-        sampler = MemorySampler(int(spec.seconds * 2) + 64,
+        rig = open_rig(cfg, parts=parts, wrap_model=TimedModel)
+        probe_model = rig.model if isinstance(rig.model, TimedModel) else _NoModel()
+        factory = _ProbedFactory(rig.factory, probe_model, n_slots)
+        rig.loop.open_session = factory
+        rig.loop.submit("start", {"mode": spec.mode, "seed": 7, "seconds": spec.seconds,
+                                  "trial": str(spec.trial) if spec.trial else None})
+        child = getattr(getattr(rig.content, "proc", None), "pid", None)
+        sampler = MemorySampler(int(spec.seconds * 2) + 64, pids=[child] if child else [],
                                 trace_after_s=warmup_s if spec.trace_memory else None).start()
-        rt = enter_realtime(spec.fifo_priority, freeze_gc=True)
-        cpu0, wall0 = os.times(), time.monotonic_ns()
+        r = cfg.realtime
+        rt = enter_realtime(r.fifo_priority, r.cpu, r.mlockall, r.gc_freeze, r.switch_interval_us)
+        cpu0, wall0, child_cpu0 = os.times(), time.monotonic_ns(), _child_cpu_s(child)
         try:
-            loop.run()
+            rig.loop.run()
         finally:
-            cpu1, wall1 = os.times(), time.monotonic_ns()
+            cpu1, wall1, child_cpu1 = os.times(), time.monotonic_ns(), _child_cpu_s(child)
             leave_realtime(rt)
         rss_t, rss = sampler.stop()
         traced = sampler.traced_growth()
-        gl = _gl_info(target)
+        gl = _gl_info(rig.target)
     finally:
         for part in reversed(parts):
             part.close()
     totals = {"process_cpu_s": (cpu1.user + cpu1.system) - (cpu0.user + cpu0.system),
-              "wall_s": (wall1 - wall0) / 1e9, "peak_rss_bytes": peak_rss_bytes(),
-              "realtime": rt.as_dict(), "loop_dropped": loop.last_session.get("dropped"),
+              "content_process_cpu_s": child_cpu1 - child_cpu0, "wall_s": (wall1 - wall0) / 1e9,
+              "peak_rss_bytes": peak_rss_bytes(), "realtime": rt.as_dict(),
+              "render_ahead": spec.render_ahead, "loop_dropped": rig.loop.last_session.get("dropped"),
               "session_log": str(factory.log_path), "render": gl, "tracemalloc": traced}
     return collect(factory.log_path, factory.ring, rss_t, rss, totals, warmup_s, n_slots)
+
+
+def _child_cpu_s(pid: int | None) -> float:
+    """User + system CPU seconds of process ``pid`` so far (0 without one)."""
+    if not pid:
+        return 0.0
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _gl_info(target) -> dict:
@@ -145,24 +172,28 @@ def collect(log_path: Path, ring: TimedRing, rss_t: np.ndarray, rss: np.ndarray,
     Returns
     -------
     dict
-        ``scheduled_ns, started_ns, presented_ns (n,) int64``, ``dropped (n,) bool``,
-        ``stages``: ``{model, post_process, render, present, sync_enqueue, log_enqueue}``
-        each ``(n,) int64`` ns, ``work_ns (n,)`` (started -> record committed),
-        ``cpu_ns (n,)`` loop-thread CPU per slot, ``rss_t_ns``/``rss_bytes`` samples,
-        ``warmup_s`` and ``totals``.
+        ``scheduled_ns, started_ns, presented_ns, pulse_ns, edge_ns (n,) int64`` (``edge_ns``:
+        the device's pulse edge on the host clock, -1 where unknown), ``dropped (n,) bool``,
+        ``drop_reason (n,)``, ``stages``: name -> ``(n,) int64`` ns, ``cpu_ns (n,)`` loop-thread
+        CPU per slot, ``rss_t_ns``/``rss_bytes`` samples, ``warmup_s`` and ``totals``.
     """
     f = read_frames(log_path)
     n = len(f["frame_id"])
     model_ns, log_ns, cpu_ns = ring.model_ns[:n], ring.log_ns[:n], ring.cpu_ns[:n]
-    pose = f["pose_ready_ns"] - f["started_ns"]
-    stages = {"model": model_ns, "post_process": pose - model_ns,
-              "render": f["render_done_ns"] - f["pose_ready_ns"],
-              "present": f["presented_ns"] - f["render_done_ns"],
-              "sync_enqueue": f["pulse_ns"] - f["presented_ns"], "log_enqueue": log_ns}
-    with sqlite3.connect(str(log_path)) as db:
-        logged = db.execute("SELECT count(*) FROM frames").fetchone()[0]
-    totals = {**totals, "frames_logged": int(logged), "frames_planned": int(n_slots)}
+    if totals["render_ahead"] == 0:  # serial: every stage inside the slot, after the wake-up
+        pose = f["pose_ready_ns"] - f["started_ns"]
+        stages = {"model": model_ns, "post_process": pose - model_ns,
+                  "render": f["render_done_ns"] - f["pose_ready_ns"],
+                  "present": f["presented_ns"] - f["render_done_ns"]}
+    else:  # pipelined: content and frame prepared ahead; the slot itself only presents
+        stages = {"content_lead": f["scheduled_ns"] - f["pose_ready_ns"],
+                  "render": f["render_done_ns"] - f["render_start_ns"],
+                  "render_lead": f["scheduled_ns"] - f["render_done_ns"],
+                  "present": f["presented_ns"] - f["started_ns"]}
+    stages.update(pulse=f["pulse_ns"] - f["presented_ns"], log_enqueue=log_ns)
+    totals = {**totals, "frames_logged": int(n), "frames_planned": int(n_slots)}
     return {"scheduled_ns": f["scheduled_ns"], "started_ns": f["started_ns"],
-            "presented_ns": f["presented_ns"], "dropped": f["dropped"].astype(bool),
-            "stages": stages, "work_ns": f["pulse_ns"] - f["started_ns"] + log_ns, "cpu_ns": cpu_ns,
+            "presented_ns": f["presented_ns"], "pulse_ns": f["pulse_ns"],
+            "edge_ns": f["device_pulse_host_ns"], "dropped": f["dropped"].astype(bool),
+            "drop_reason": f["drop_reason"], "stages": stages, "cpu_ns": cpu_ns,
             "rss_t_ns": rss_t, "rss_bytes": rss, "warmup_s": float(warmup_s), "totals": totals}

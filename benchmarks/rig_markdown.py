@@ -1,8 +1,8 @@
 """Markdown tables of ``vpigeon bench --json`` results (for docs/performance.md).
 
 ``python -m benchmarks.rig_markdown RESULT.json ...`` prints three tables:
-the summary per run and variant (drops, lateness, frame work, CPU, memory),
-the per-stage percentiles, and the ours/naive ratios.
+the summary per run and variant (drops, present lateness, pulse -> edge, CPU,
+memory), the per-stage percentiles, and the ours/serial ratios.
 """
 
 from __future__ import annotations
@@ -11,62 +11,61 @@ import json
 import sys
 from pathlib import Path
 
-from benchmarks.report import STAGES
-
 
 def _f(v, digits: int = 0) -> str:
     return "–" if v is None else f"{v:,.{digits}f}"
 
 
 def _stat(s: dict, keys=("median_us", "p99_us", "p99_9_us", "max_us")) -> str:
-    return " / ".join(_f(s[k]) for k in keys)
+    return " / ".join(_f(s.get(k)) for k in keys)
 
 
 def _runs(results: list[dict]):
     for res in results:
         spec = res["spec"]
-        what = f"{spec['mode']} {spec['resolution']}, {spec['seconds']:g} s, load {spec['load']}, {spec['device']}"
+        what = (f"{spec['mode']} {spec['resolution']}, {spec['seconds']:g} s, load {spec['load']}, "
+                f"{spec['device']}, fifo {spec.get('fifo', '?')}")
         for name, v in res["variants"].items():
             yield res, what, name, v
 
 
 def summary_table(results: list[dict]) -> str:
-    rows = ["| run | variant | frames | dropped (loop) | slots without a new frame | overruns | lateness µs "
-            "median / p99 / p99.9 / max | lateness after a wait µs median / p99 / p99.9 / max | "
-            "frame work µs median / p99 / p99.9 / max | loop CPU/frame µs "
-            "(median) | process CPU/frame µs | peak RSS MiB | RSS growth after warm-up MiB |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| run | variant | frames | dropped (reasons) | late | present lateness µs median / p99 / "
+            "p99.9 / max | pulse → edge µs median / p99 / p99.9 / max | loop CPU/frame µs (median) | "
+            "CPU/frame µs, all processes | peak RSS MiB | RSS growth after warm-up MiB |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for res, what, name, v in _runs(results):
         m = v["memory"]
         growth = m["growth_after_warmup_bytes"]
-        rows.append(f"| {what} | {name} | {v['frames']} | {v['dropped']['loop_skipped']} | "
-                    f"{v['dropped']['grid_slots_without_new_frame']} | {v['overruns']} | "
-                    f"{_stat(v['lateness'])} | {_stat(v['lateness_after_wait'])} | "
-                    f"{_stat(v['frame_work'])} | {_f(v['cpu_per_frame']['median_us'])} | "
-                    f"{_f(v['cpu_per_frame']['process_mean_us'])} | {m['peak_rss_bytes'] / 2**20:.0f} | "
+        reasons = ", ".join(f"{k} {n}" for k, n in v["dropped"].get("by_reason", {}).items())
+        rows.append(f"| {what} | {name} | {v['frames']} | {v['dropped']['loop_skipped']}"
+                    f"{f' ({reasons})' if reasons else ''} | {v.get('late', '–')} | "
+                    f"{_stat(v['present_lateness'])} | {_stat(v['pulse_to_edge'])} | "
+                    f"{_f(v['cpu_per_frame']['median_us'])} | "
+                    f"{_f(v['cpu_per_frame'].get('processes_mean_us'))} | {m['peak_rss_bytes'] / 2**20:.0f} | "
                     f"{'–' if growth is None else f'{growth / 2**20:+.2f}'} |")
     return "\n".join(rows)
 
 
 def stage_table(results: list[dict]) -> str:
-    rows = ["| run | variant | " + " | ".join(f"{s} µs median / p99 / p99.9 / max" for s in STAGES) + " |",
-            "|---|---|" + "---|" * len(STAGES)]
+    rows = ["| run | variant | stage | µs median / p99 / p99.9 / max |", "|---|---|---|---|"]
     for res, what, name, v in _runs(results):
-        rows.append(f"| {what} | {name} | " + " | ".join(_stat(v["stages"][s]) for s in STAGES) + " |")
+        for stage, st in v["stages"].items():
+            rows.append(f"| {what} | {name} | {stage} | {_stat(st)} |")
     return "\n".join(rows)
 
 
 def ratio_table(results: list[dict]) -> str:
-    figs = (*STAGES, "frame_work", "lateness", "lateness_after_wait", "cpu_per_frame")
-    rows = ["| run | variant | " + " | ".join(f"{f} (median, p99.9)" for f in figs) + " |",
-            "|---|---|" + "---|" * len(figs)]
+    figs = ("present_lateness", "wake_lateness", "pulse_to_edge", "cpu_per_frame")
+    rows = ["| run | ratio | " + " | ".join(f"{f} (median, p99.9)" for f in figs) + " | dropped |",
+            "|---|---|" + "---|" * (len(figs) + 1)]
     for res in results:
         spec = res["spec"]
         what = f"{spec['mode']} {spec['resolution']}, load {spec['load']}"
         for name, r in res["ratios"].items():
-            cells = [r["stages"][f] if f in STAGES else r[f] for f in figs]
-            rows.append(f"| {what} | {name} | " + " | ".join(
-                f"{_f(c['median_us'], 3)}, {_f(c['p99_9_us'], 3)}" for c in cells) + " |")
+            cells = [f"{_f(r[f]['median_us'], 3)}, {_f(r[f]['p99_9_us'], 3)}" for f in figs]
+            rows.append(f"| {what} | {name} | " + " | ".join(cells) +
+                        f" | {_f(r['dropped']['loop_skipped'], 3)} |")
     return "\n".join(rows)
 
 

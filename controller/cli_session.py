@@ -11,7 +11,7 @@ import numpy as np
 
 from controller.kinematics import SEGMENTS
 from controller.records import MODE_NAMES
-from controller.session_read import read_frames, read_meta, summarize
+from controller.session_read import read_frames, read_meta, summarize, verdict_line
 
 
 def _fmt_stats(name: str, st: dict) -> str:
@@ -21,13 +21,23 @@ def _fmt_stats(name: str, st: dict) -> str:
             f"  max {st['max_us']:9.1f} µs  (n={st['n']})")
 
 
+def _fmt_lateness(st: dict) -> str:
+    if not st.get("n"):
+        return "  present lateness       (none presented)"
+    return (f"  present lateness       p50 {st['median']:9.1f}  p99 {st['p99']:9.1f}  "
+            f"p99.9 {st['p99_9']:9.1f}  max {st['max']:9.1f} µs  (presented - scheduled)")
+
+
 def format_summary(s: dict) -> str:
     """The human-readable summary."""
+    reasons = ", ".join(f"{k} {v}" for k, v in s.get("drop_reasons", {}).items()) or "none"
     lines = [f"session {s['session']}",
-             f"  frames {s['frames']} ({s['duration_s']:.2f} s at {s['display_hz']} Hz), "
-             f"presented {s['presented']}, dropped {s['dropped']} "
-             f"(longest run {s['longest_drop_run']}), shown late {s['late']}",
-             _fmt_stats("lateness (start)", s["lateness"]),
+             f"  frames {s['frames']} ({s['duration_s']:.2f} s at {s['display_hz']} Hz, render ahead "
+             f"{s.get('render_ahead', 0)}), presented {s['presented']}, dropped {s['dropped']} "
+             f"(longest run {s['longest_drop_run']}; {reasons}), late {s['late']} "
+             "(presented > 1 period after the deadline)",
+             _fmt_lateness(s["present_lateness_us"]),
+             _fmt_stats("wake-up lateness", s["wake_lateness"]),
              *[_fmt_stats(f"stage {k}", v) for k, v in s["stages"].items()],
              _fmt_stats("present interval", s["present_interval"])]
     y = s["sync"]
@@ -36,7 +46,10 @@ def format_summary(s: dict) -> str:
               f"missing {y['missing_photodiode']}",
               _fmt_stats("pulse -> device edge", y["pulse_to_device_edge"]),
               _fmt_stats("present -> photodiode", y["present_to_photodiode"]),
-              "  events: " + ", ".join(f"{k} {v}" for k, v in s["events"].items())]
+              "  pulses: " + (", ".join(f"{k} {v}" for k, v in y.get("pulse_status", {}).items())
+                              or "no status reported"),
+              "  events: " + ", ".join(f"{k} {v}" for k, v in s["events"].items()),
+              "  verdict: " + verdict_line(s)]
     return "\n".join(lines)
 
 

@@ -1,8 +1,10 @@
 """The rig daemon: opens the parts, serves the control socket, runs the loop.
 
-:func:`run_daemon` is ``vpigeon run``. Order of start-up: runtime model, render
-target, sync device (each failure closes what is open and raises a
-:class:`VPigeonError` that says what to do), control socket, ``READY=1``.
+:class:`Daemon` is ``vpigeon run``. Order of start-up (:func:`open_rig`): the
+content process (or the runtime model, for the serial loop), the render target,
+the sync device (each failure closes what is open and raises a
+:class:`VPigeonError` that says what to do), the control socket, the real-time
+layout (:mod:`controller.realtime`), ``READY=1``.
 SIGTERM / SIGINT queue a ``shutdown``: the current slot finishes, the session
 log is flushed and closed, the device gets STOP (outputs low), ``STOPPING=1``
 is sent and the process exits 0.
@@ -10,8 +12,10 @@ is sent and the process exits 0.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import signal
+import sqlite3
 import sys
 import threading
 import time
@@ -20,13 +24,85 @@ from controller.clock import MonotonicClock, VsyncClock
 from controller.config import RigConfig
 from controller.control import ControlServer
 from controller.loop import RigLoop
-from controller.parts import apply_calibration, open_content, open_device, open_target
+from controller.parts import ModelShape, apply_calibration, open_content, open_device, open_target
 from controller.realtime import enter_realtime, leave_realtime
 from controller.sdnotify import SdNotifier
 from controller.session_factory import SessionFactory
+from controller.session_read import summarize, verdict_line
 from vpigeon.errors import VPigeonError
 
 logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class Rig:
+    """The opened parts of a rig and the loop over them (:func:`open_rig`)."""
+
+    clock: object
+    model: object  # RuntimeModel, or a ModelShape when the model runs in the content process
+    content: object  # content source (None: the serial loop)
+    target: object
+    device: object
+    factory: SessionFactory
+    loop: RigLoop
+
+
+def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_model=None) -> Rig:
+    """Open the parts in the order of the real-time layout (``vpigeon run`` and ``vpigeon bench``).
+
+    The content process first (it starts before any GL context or device thread
+    exists), then the render target (llvmpipe starts its threads here), the
+    calibration, the sync device. ``parts`` collects what was opened, in order,
+    so the caller closes it even when a later part fails; ``wrap_model`` wraps
+    an in-process model (benchmark probes).
+    """
+    parts = [] if parts is None else parts
+    spin_ns = cfg.loop.spin_us * 1000
+    period_ns = int(1e9 / cfg.display.refresh_hz)
+    clock = (VsyncClock(lead_ns=3 * period_ns // 4, spin_ns=spin_ns) if cfg.display.target == "window"
+             else MonotonicClock(spin_ns))
+    model, content = open_content(cfg, clock)
+    if content is not None:
+        parts.append(content)
+    if wrap_model is not None and not isinstance(model, ModelShape):  # the model is in this process
+        model = wrap_model(model)
+    target = open_target(cfg, clock)
+    parts.append(target)
+    calibration = apply_calibration(cfg, target)
+    device = open_device(cfg)
+    parts.append(device)
+    factory = SessionFactory(cfg, model, device, calibration, content=content)
+    if content is not None and getattr(content, "engine_factory", True) is None:
+        content.engine_factory = factory.engine  # inline content: engines built here
+    loop = RigLoop(clock, target, device, factory, factory.resolve_mode, notifier)
+    return Rig(clock, model, content, target, device, factory, loop)
+
+
+#: warn while more than this fraction of the frames of the last window were dropped
+DROP_WARN_FRACTION = 0.001
+DROP_WARN_WINDOW_S = 10.0
+
+
+class DropWindow:
+    """Drops over the last ``window_s`` seconds of a session, for a warning while they exceed a fraction."""
+
+    def __init__(self, fraction: float, window_s: float):
+        self.fraction, self.window_s = fraction, window_s
+        self._session, self._t0, self._frames0, self._dropped0 = None, 0.0, 0, 0
+
+    def update(self, now_s: float, session, frames: int, dropped: int) -> str | None:
+        """Feed the loop's counters; returns a warning text once per window when drops exceed it."""
+        if session != self._session:
+            self._session, self._t0, self._frames0, self._dropped0 = session, now_s, frames, dropped
+            return None
+        if now_s - self._t0 < self.window_s:
+            return None
+        n, d = frames - self._frames0, dropped - self._dropped0
+        self._t0, self._frames0, self._dropped0 = now_s, frames, dropped
+        if n > 0 and d > self.fraction * n:
+            return (f"dropping frames: {d} of the last {n} slots ({100 * d / n:.2f} %, above "
+                    f"{100 * self.fraction:.1f} %); see `vpigeon session summary` and docs/performance.md")
+        return None
 
 
 class Daemon:
@@ -50,27 +126,13 @@ class Daemon:
         self.control: ControlServer | None = None
         self._status_stop = threading.Event()
         self.exit_code = 0
+        self._reported = 0
+        self.verdicts: list[str] = []  # one verdict line per session that ended
 
     def _open(self) -> None:
         cfg = self.cfg
-        spin_ns = cfg.loop.spin_us * 1000
-        period_ns = int(1e9 / cfg.display.refresh_hz)
-        clock = (VsyncClock(lead_ns=3 * period_ns // 4, spin_ns=spin_ns) if cfg.display.target == "window"
-                 else MonotonicClock(spin_ns))
-        model, content = open_content(cfg, clock)  # first: the content process forks no threads
-        if content is not None:
-            self.parts.append(content)
-        target = open_target(cfg, clock)
-        self.parts.append(target)
-        calibration = apply_calibration(cfg, target)
-        device = open_device(cfg)
-        self.parts.append(device)
-        self.device = device
-        factory = SessionFactory(cfg, model, device, calibration, content=content)
-        if content is not None and getattr(content, "engine_factory", True) is None:
-            content.engine_factory = factory.engine  # inline content: engines built here
-        self.factory = factory
-        self.loop = RigLoop(clock, target, device, factory, factory.resolve_mode, self.notifier)
+        rig = open_rig(cfg, self.notifier, self.parts)
+        self.device, self.factory, self.loop = rig.device, rig.factory, rig.loop
         try:
             self.control = ControlServer(cfg.control.socket, self.loop).start()
         except OSError as exc:
@@ -104,6 +166,7 @@ class Daemon:
             leave_realtime(rt)
             restore()
             self._close()
+            self._report_ended_sessions()
         return self.exit_code
 
     def _run_loop(self) -> None:
@@ -135,6 +198,7 @@ class Daemon:
 
     def _status_loop(self) -> None:
         last_frame, last_t = 0, time.monotonic()
+        window = DropWindow(DROP_WARN_FRACTION, DROP_WARN_WINDOW_S)
         while not self._status_stop.wait(1.0):
             st = self.loop.status()
             now = time.monotonic()
@@ -143,6 +207,26 @@ class Daemon:
             last_frame, last_t = frame, now
             self.notifier.status(f"{st['state']} mode={st.get('mode', '-')} fps={fps:.1f} "
                                  f"frames={frame} drops={st.get('dropped', 0)}")
+            warning = window.update(now, st.get("session"), frame, st.get("dropped", 0))
+            if warning:
+                logger.warning("%s", warning)
+            self._report_ended_sessions()
+
+    def _report_ended_sessions(self) -> None:
+        """Log the verdict line of each session that ended since the last call (off the loop thread)."""
+        while self._reported < len(self.loop.ended_sessions):
+            path = self.loop.ended_sessions[self._reported]
+            self._reported += 1
+            if not path:
+                continue
+            try:
+                line = verdict_line(summarize(path))
+            except (VPigeonError, OSError, sqlite3.Error) as exc:
+                logger.warning("session %s: no verdict (%s)", path, exc)
+                continue
+            self.verdicts.append(line)
+            logger.log(logging.INFO if line.startswith("OK") else logging.WARNING,
+                       "session %s: %s", path, line)
 
     def _close(self) -> None:
         self._status_stop.set()

@@ -151,6 +151,7 @@ class RigLoop:
         self.stepper = None
         self.sessions_done = 0
         self.last_session: dict = {}
+        self.ended_sessions: list[str] = []  # session file of every session that ended (in order)
         self._idle_polls = 0
         self._pending: dict[int, Command] = {}
         self.shutdown_requested = False
@@ -265,6 +266,7 @@ class RigLoop:
                 cmd.reply({"ok": False, "error": "the session ended before the mode change applied"})
         self._pending.clear()
         self.run_, self.stepper = None, None
+        self.ended_sessions.append(run.info.get("path", ""))
         self.sessions_done += 1
         gc.collect()  # between sessions: the one full collection (the GC is off while running)
         if why != "fault":  # after a fault the target may be unusable; the daemon closes it

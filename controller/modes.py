@@ -1,7 +1,7 @@
 """Frame content: what the bird does in display slot k, independent of timing.
 
-:class:`ContentEngine` owns the modes (data, not flags: a mode is one of
-:data:`controller.records.MODE_CODES`), the body integrator, the arena and
+:class:`ContentEngine` owns the modes (data, not flags: a mode is a
+:class:`controller.records.Mode`), the body integrator, the arena and
 the display interpolation. Its output for slot ``k`` depends only on the
 bundle, the seed, ``k`` and the mode changes (with the slot they apply at),
 so :mod:`controller.replay` can regenerate a session from its log.
@@ -32,7 +32,7 @@ import numpy as np
 
 from controller.arena import Arena
 from controller.kinematics import BodyIntegrator, StartPose
-from controller.records import MODE_CODES
+from controller.records import Mode
 from controller.schedule import exact_rate
 from controller.trial import Trial
 
@@ -70,7 +70,7 @@ class ContentEngine:
         self._col = np.zeros(4)
         self._tmp43 = np.zeros((4, 3))
         self.steps = 0  # model frames computed so far
-        self.mode = MODE_CODES["blank"]
+        self.mode = Mode.BLANK
         self._trial: Trial | None = None
         self._trial_pos = 0
         self._prepare = getattr(model, "prepare_generate", None)
@@ -78,11 +78,11 @@ class ContentEngine:
     # -- modes -------------------------------------------------------------
     def set_mode(self, mode: str, seed: int = 0, trial: Trial | None = None) -> None:
         """Switch mode from the next model step on (re-seeds the model history)."""
-        code = MODE_CODES[mode]
+        code = Mode.parse(mode)
         history = self.history() if self.steps >= self.order else None
-        if mode == "generate":
+        if code is Mode.GENERATE:
             self.model.reset(int(seed), history)
-        elif mode == "playback":
+        elif code is Mode.PLAYBACK:
             if trial is None:
                 raise ValueError("playback needs a trial")
             self._trial, self._trial_pos = trial, 0
@@ -122,7 +122,7 @@ class ContentEngine:
         Uses ``RuntimeModel.prepare_generate`` where the model has it; the
         content is identical to computing it at the deadline.
         """
-        if self.mode != 0 or self._prepare is None:
+        if self.mode != Mode.GENERATE or self._prepare is None:
             return
         m, rem = self.model_time(k)
         if self.steps <= m + (1 if rem else 0):
@@ -145,9 +145,9 @@ class ContentEngine:
 
     def _next_frame(self) -> None:
         mode, out = self.mode, self.frame
-        if mode == 0:
+        if mode == Mode.GENERATE:
             self.model.step_generate(out)
-        elif mode == 1:
+        elif mode == Mode.PLAYBACK:
             trial = self._trial
             i = self._trial_pos
             self.model.step_fillin(trial.frames[i], trial.known[i], out)

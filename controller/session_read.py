@@ -33,6 +33,8 @@ def read_events(path) -> list[dict]:
 def read_frames(path) -> dict[str, np.ndarray]:
     """Every frame row as arrays, by column (missing sync values are -1).
 
+    Columns a session file predates (written by an older vpigeon) read as -1.
+
     Returns
     -------
     dict
@@ -41,7 +43,9 @@ def read_frames(path) -> dict[str, np.ndarray]:
     """
     db = connect(path)
     try:
-        rows = db.execute(f"SELECT {', '.join(FRAME_COLUMNS)} FROM frames ORDER BY frame_id").fetchall()
+        have = {row[1] for row in db.execute("PRAGMA table_info(frames)")}
+        cols = [c if c in have else "NULL" for c in FRAME_COLUMNS]
+        rows = db.execute(f"SELECT {', '.join(cols)} FROM frames ORDER BY frame_id").fetchall()
     finally:
         db.close()
     n_scalar = len(FRAME_COLUMNS) - len(POSE_COLUMNS)
@@ -59,9 +63,19 @@ def _stats_us(values_ns: np.ndarray) -> dict:
     if len(values_ns) == 0:
         return {"n": 0}
     us = values_ns / 1000.0
-    p = np.percentile(us, [50, 95, 99])
+    p = np.percentile(us, [50, 95, 99, 99.9])
     return {"n": int(len(us)), "mean_us": float(us.mean()), "p50_us": float(p[0]),
-            "p95_us": float(p[1]), "p99_us": float(p[2]), "max_us": float(us.max())}
+            "p95_us": float(p[1]), "p99_us": float(p[2]), "p99_9_us": float(p[3]),
+            "max_us": float(us.max())}
+
+
+def lateness_us(values_ns: np.ndarray) -> dict:
+    """``{n, median, p99, p99_9, max}`` in µs of ``presented_ns - scheduled_ns`` (shown frames)."""
+    st = _stats_us(values_ns)
+    if not st["n"]:
+        return {"n": 0}
+    return {"n": st["n"], "median": st["p50_us"], "p99": st["p99_us"], "p99_9": st["p99_9_us"],
+            "max": st["max_us"]}
 
 
 def _longest_run(flags: np.ndarray) -> int:
@@ -72,37 +86,103 @@ def _longest_run(flags: np.ndarray) -> int:
     return best
 
 
+def _counts(codes: np.ndarray, enum_cls, skip=()) -> dict:
+    """How many of ``codes`` have each value, by the enum's lower-case name (unknown codes by number)."""
+    out = {}
+    for value, n in zip(*np.unique(codes, return_counts=True)):
+        if int(value) in skip:
+            continue
+        try:
+            name = enum_cls(int(value)).name.lower()
+        except ValueError:
+            name = str(int(value))
+        out[name] = int(n)
+    return out
+
+
+def _stages(s: dict, pipelined: bool) -> dict:
+    """Where the time of a shown frame went (µs stats per stage)."""
+    if not pipelined:  # everything inside the slot, after the wake-up
+        return {"model": _stats_us(s["pose_ready_ns"] - s["started_ns"]),
+                "render": _stats_us(s["render_done_ns"] - s["pose_ready_ns"]),
+                "present": _stats_us(s["presented_ns"] - s["render_done_ns"]),
+                "pulse": _stats_us(s["pulse_ns"] - s["presented_ns"])}
+    return {"content_lead": _stats_us(s["scheduled_ns"] - s["pose_ready_ns"]),
+            "render": _stats_us(s["render_done_ns"] - s["render_start_ns"]),
+            "render_lead": _stats_us(s["scheduled_ns"] - s["render_done_ns"]),
+            "present": _stats_us(s["presented_ns"] - s["started_ns"]),
+            "pulse": _stats_us(s["pulse_ns"] - s["presented_ns"])}
+
+
 def summarize(path) -> dict:
-    """Timing stats, drops and sync gaps of a session (``vpigeon session summary``)."""
+    """Timing stats, drops and sync gaps of a session (``vpigeon session summary``).
+
+    Lateness is measured where the bird meets it: ``presented_ns - scheduled_ns``;
+    a frame is *late* when presented more than one period after its deadline.
+    ``wake_lateness`` (``started_ns - scheduled_ns``) is the loop's own wake-up, a
+    diagnostic.
+    """
+    from controller.records import DropReason
     f = read_frames(path)
     meta = read_meta(path)
     events = read_events(path)
     shown = f["dropped"] == 0
-    s = {k: f[k][shown] for k in ("started_ns", "scheduled_ns", "pose_ready_ns", "render_done_ns",
-                                   "presented_ns", "pulse_ns", "device_pulse_us", "device_pulse_host_ns",
-                                   "photodiode_host_ns")}
+    s = {k: f[k][shown] for k in ("started_ns", "scheduled_ns", "pose_ready_ns", "render_start_ns",
+                                   "render_done_ns", "presented_ns", "pulse_ns", "device_pulse_us",
+                                   "device_pulse_host_ns", "photodiode_host_ns")}
     acked = s["device_pulse_us"] >= 0
     mapped = s["device_pulse_host_ns"] >= 0  # ACKs whose device time maps to host time (clock synced)
     seen = s["photodiode_host_ns"] >= 0
     n = int(len(f["frame_id"]))
     period_ns = meta.get("period_ns", 0)
+    lateness = s["presented_ns"] - s["scheduled_ns"]
+    render_ahead = int(meta.get("config", {}).get("loop", {}).get("render_ahead", 0) or 0)
     return {
         "session": str(Path(path)), "seed": meta.get("seed"), "mode": meta.get("mode"),
-        "display_hz": meta.get("display_hz"), "frames": n, "presented": int(shown.sum()),
-        "dropped": int(n - shown.sum()), "dropped_frames": f["frame_id"][~shown].tolist()[:1000],
+        "display_hz": meta.get("display_hz"), "render_ahead": render_ahead, "frames": n,
+        "presented": int(shown.sum()), "dropped": int(n - shown.sum()),
+        "dropped_frames": f["frame_id"][~shown].tolist()[:1000],
+        "drop_reasons": _counts(f["drop_reason"][~shown], DropReason),
         "longest_drop_run": _longest_run(~shown),
-        "late": int(((s["started_ns"] - s["scheduled_ns"]) > period_ns // 2).sum()),
+        "late": int((lateness > period_ns).sum()),
         "duration_s": n * period_ns / 1e9,
-        "lateness": _stats_us(s["started_ns"] - s["scheduled_ns"]),
-        "stages": {"model": _stats_us(s["pose_ready_ns"] - s["started_ns"]),
-                   "render": _stats_us(s["render_done_ns"] - s["pose_ready_ns"]),
-                   "present": _stats_us(s["presented_ns"] - s["render_done_ns"]),
-                   "pulse": _stats_us(s["pulse_ns"] - s["presented_ns"])},
+        "present_lateness_us": lateness_us(lateness),
+        "wake_lateness": _stats_us(s["started_ns"] - s["scheduled_ns"]),
+        "stages": _stages(s, render_ahead > 0),
         "present_interval": _stats_us(np.diff(s["presented_ns"])),
         "sync": {"acked": int(acked.sum()), "missing_acks": int((~acked).sum()),
                  "longest_ack_gap": _longest_run(~acked),
+                 "pulse_status": _pulse_status_counts(f["pulse_status"]),
                  "pulse_to_device_edge": _stats_us((s["device_pulse_host_ns"] - s["pulse_ns"])[mapped]),
+                 "present_to_device_edge": _stats_us((s["device_pulse_host_ns"] - s["presented_ns"])[mapped]),
                  "photodiode_seen": int(seen.sum()), "missing_photodiode": int((~seen).sum()),
                  "present_to_photodiode": _stats_us((s["photodiode_host_ns"] - s["presented_ns"])[seen])},
         "events": {k: sum(1 for e in events if e["kind"] == k) for k in sorted({e["kind"] for e in events})},
     }
+
+
+def _pulse_status_counts(codes: np.ndarray) -> dict:
+    """Per-frame pulse outcomes by name (``firmware_bridge.pulses.PulseStatus`` where it exists)."""
+    from controller.records import PULSE_NOT_ASKED
+    try:
+        from firmware_bridge.pulses import PulseStatus
+    except ImportError:  # older bridge: codes by number
+        PulseStatus = None
+    if PulseStatus is None:
+        values, counts = np.unique(codes[codes != PULSE_NOT_ASKED], return_counts=True)
+        return {str(int(v)): int(c) for v, c in zip(values, counts)}
+    return _counts(codes, PulseStatus, skip=(PULSE_NOT_ASKED,))
+
+
+def verdict_line(s: dict, max_drop_fraction: float = 0.001) -> str:
+    """One line for the end of a session: frames, drops, late, lateness p99.9, pulse -> edge p99."""
+    frames, dropped = s["frames"], s["dropped"]
+    frac = dropped / frames if frames else 0.0
+    lat = s["present_lateness_us"]
+    edge = s["sync"]["pulse_to_device_edge"]
+    ok = frames > 0 and frac <= max_drop_fraction and s["late"] == 0
+    parts = [f"{'OK' if ok else 'WARNING'}: {frames} frames, {dropped} dropped ({100 * frac:.2f} %)",
+             f"{s['late']} late",
+             f"present lateness p99.9 {lat['p99_9'] / 1000:.3f} ms" if lat.get("n") else "none presented",
+             f"pulse->edge p99 {edge['p99_us'] / 1000:.3f} ms" if edge.get("n") else "pulse->edge n/a"]
+    return ", ".join(parts)

@@ -28,12 +28,21 @@ def _check_stats(stats: dict) -> None:
     assert stats["median_us"] <= stats["p99_us"] <= stats["p99_9_us"] <= stats["max_us"]
 
 
-def _check_variant(v: dict, frames: int) -> None:
+SERIAL_STAGES = {"model", "post_process", "render", "present", "pulse", "log_enqueue"}
+PIPELINED_STAGES = {"content_lead", "render", "render_lead", "present", "pulse", "log_enqueue"}
+
+
+def _check_variant(v: dict, frames: int, stages: set) -> None:
     assert v["frames"] == frames and 0 <= v["presented"] <= frames
-    for stage in report.STAGES:
+    assert set(v["stages"]) == stages
+    for stage in stages:
         if v["presented"]:
             _check_stats(v["stages"][stage])
-    _check_stats(v["lateness"])
+    if v["presented"]:
+        _check_stats(v["present_lateness"])
+        _check_stats(v["wake_lateness"])
+    assert isinstance(v["late"], int) and 0 <= v["late"] <= v["presented"]
+    assert sum(v["dropped"]["by_reason"].values()) == v["dropped"]["loop_skipped"]
     _check_stats(v["cpu_per_frame"])
     assert v["cpu_per_frame"]["process_mean_us"] > 0
     assert isinstance(v["dropped"]["loop_skipped"], int)
@@ -46,22 +55,23 @@ def _check_variant(v: dict, frames: int) -> None:
 def _check_report(res: dict, variants: set, frames: int, png) -> None:
     assert res["format"] == "vpigeon-bench-rig" and set(res["variants"]) == variants
     for name in variants - {"naive"}:
-        _check_variant(res["variants"][name], frames)
+        _check_variant(res["variants"][name], frames, SERIAL_STAGES if name == "serial" else PIPELINED_STAGES)
         assert res["variants"][name]["totals"]["frames_logged"] == frames  # the session log has every slot
         t = res["targets"][name]
         assert {type(t[k]["reached"]) for k in t} == {bool}
-        if "naive" in variants:
-            r = res["ratios"][name]
-            assert set(r["stages"]) == set(report.STAGES)
-            assert all(v is None or v > 0 for v in r["lateness"].values())
+    if {"ours", "serial"} <= variants:
+        r = res["ratios"]["ours"]
+        assert set(r["stages"]) == SERIAL_STAGES & PIPELINED_STAGES
+        assert all(v is None or v > 0 for v in r["present_lateness"].values())
     if "naive" in variants:
         naive = res["variants"]["naive"]
-        _check_variant(naive, naive["frames"])
+        _check_variant(naive, naive["frames"], {"model", "post_process", "render", "present",
+                                                "sync_enqueue", "log_enqueue"})
     assert res["machine"]["cpus"] >= 1 and res["info"]["gl"]["renderer"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_bench_generate_sim_with_naive_baseline(tmp_path, capsys):
+def test_bench_generate_sim_ours_serial_and_naive(tmp_path, capsys):
     require("Mesa EGL (headless OpenGL 3.3)", egl_available(), _EGL_HINT)
     out = tmp_path / "bench.json"
     rc = bench_cli.main(["bench", "--seconds", "1", "--resolution", "96x64", "--naive-seconds", "0.5",
@@ -69,19 +79,21 @@ def test_bench_generate_sim_with_naive_baseline(tmp_path, capsys):
                          "--raw", str(tmp_path / "raw.npz")])
     assert rc == 0
     res = json.loads(out.read_text())
-    _check_report(res, {"ours", "naive"}, 120, out.with_suffix(".png"))
+    _check_report(res, {"ours", "serial", "naive"}, 120, out.with_suffix(".png"))
     assert res["spec"]["mode"] == "generate" and res["info"]["sync_url"].startswith("sim://")
+    assert res["variants"]["ours"]["totals"]["render_ahead"] == 2
+    assert res["variants"]["serial"]["totals"]["render_ahead"] == 0
     with np.load(tmp_path / "raw.npz") as raw:
-        assert raw["ours.started_ns"].shape == (120,) and raw["ours.stage.model"].dtype == np.int64
+        assert raw["ours.started_ns"].shape == (120,) and raw["serial.stage.model"].dtype == np.int64
+        assert raw["ours.stage.content_lead"].shape == (120,)
         assert len(raw["naive.started_ns"]) == res["variants"]["naive"]["frames"]
-    assert res["variants"]["ours"]["lateness_after_wait"]["n"] <= 120
     traced = res["variants"]["ours"]["memory"]["tracemalloc"]
     assert isinstance(traced["growth_bytes"], int) and len(traced["top"]) >= 1
     text = capsys.readouterr().out
-    assert "log_enqueue" in text and "lateness" in text and "ours/naive" in text
+    assert "present_lateness" in text and "ours/serial" in text and "stage content_lead" in text
     assert rig_markdown.main(["rig_markdown", str(out)]) == 0
     tables = capsys.readouterr().out
-    assert "| ours |" in tables and "| naive |" in tables and "render_and_present" in tables
+    assert "| ours |" in tables and "| serial |" in tables and "| naive |" in tables
 
 
 def test_bench_playback_host_firmware_under_load(tmp_path):
@@ -90,15 +102,14 @@ def test_bench_playback_host_firmware_under_load(tmp_path):
             "apt-get install -y gcc make")
     out = tmp_path / "bench.json"
     rc = bench_cli.main(["bench", "rig", "--seconds", "1", "--resolution", "96x64", "--mode", "playback",
-                         "--device", "host", "--load", "1", "--naive-seconds", "0.5", "--json", str(out)])
+                         "--device", "host", "--load", "1", "--fifo", "on", "--json", str(out)])
     assert rc == 0
     res = json.loads(out.read_text())
-    fifo = res["info"]["fifo_permitted"]
-    _check_report(res, {"ours", "ours_fifo", "naive"} if fifo is True else {"ours", "naive"}, 120,
-                  out.with_suffix(".png"))
+    _check_report(res, {"ours", "serial"}, 120, out.with_suffix(".png"))
     assert res["info"]["sync_url"].startswith("/") and res["spec"]["load"] == 1
-    if fifo is True:
-        assert res["variants"]["ours_fifo"]["totals"]["realtime"]["sched_fifo"] is True
+    if res["info"]["fifo_permitted"] is True:
+        for name in ("ours", "serial"):
+            assert res["variants"][name]["totals"]["realtime"]["sched_fifo"] is True
 
 
 def test_bench_cli_keeps_named_benchmarks(capsys):

@@ -135,7 +135,9 @@ def test_export_and_summary_cli(tmp_path, capsys):
     assert session_main(["session", "summary", str(s), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["frames"] == 20 and summary["dropped"] == 0
-    assert summary["lateness"]["p50_us"] == pytest.approx(1.0)
+    assert summary["wake_lateness"]["p50_us"] == pytest.approx(1.0)  # started - scheduled
+    assert summary["present_lateness_us"]["median"] == pytest.approx(2000.0)  # presented - scheduled
+    assert summary["present_lateness_us"]["p99_9"] == pytest.approx(2000.0) and summary["late"] == 0
     assert summary["sync"]["missing_acks"] == 20  # no device: every frame is a sync gap
     assert session_main(["session", "summary", str(s)]) == 0
     assert "presented 20, dropped 0" in capsys.readouterr().out

@@ -6,8 +6,12 @@ rasteriser threads take (measured: a second Python thread saw gaps of
 5.9 ms median while one thread did draw + finish in a loop). So the render-ahead
 ring submits a frame with moderngl (the vertex work, ~0.6-0.9 ms, in the loop
 thread), then puts a fence behind it here; ``glFlush`` starts the rasteriser
-threads and the loop goes on. Polling a fence costs ~20 µs; waiting on one
-goes through ctypes, which releases the GIL for the call.
+threads and the loop goes on. Polling a fence costs ~20 µs.
+
+The quick calls (fence, flush, poll) keep the GIL (``ctypes.PyDLL``): a
+plain ctypes call releases it, and getting it back from a lower-priority
+thread that was preempted while holding it can take milliseconds (priority
+inversion through the GIL). Only a wait with a timeout releases it.
 
 The GL entry points come from glvnd's ``libOpenGL.so.0`` (it dispatches to the
 context current in the calling thread, EGL or GLX alike), else ``libGL.so.1``.
@@ -29,11 +33,11 @@ _DONE = (GL_ALREADY_SIGNALED, GL_CONDITION_SATISFIED)
 _LIBRARIES = ("libOpenGL.so.0", "libGL.so.1")
 
 
-def _load_gl() -> ctypes.CDLL:
+def _load_gl(keep_gil: bool) -> ctypes.CDLL:
     errors = []
     for name in _LIBRARIES:
         try:
-            return ctypes.CDLL(name)
+            return ctypes.PyDLL(name) if keep_gil else ctypes.CDLL(name)
         except OSError as exc:
             errors.append(f"{name}: {exc}")
     raise RenderError("no OpenGL library for fences (" + "; ".join(errors) + ")",
@@ -47,15 +51,16 @@ class GLFences:
     """
 
     def __init__(self) -> None:
-        gl = _load_gl()
-        self._fence = gl.glFenceSync
+        quick, slow = _load_gl(keep_gil=True), _load_gl(keep_gil=False)
+        self._fence = quick.glFenceSync
         self._fence.restype, self._fence.argtypes = ctypes.c_void_p, [ctypes.c_uint, ctypes.c_uint]
-        self._wait = gl.glClientWaitSync
-        self._wait.restype = ctypes.c_uint
-        self._wait.argtypes = [ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint64]
-        self._delete = gl.glDeleteSync
+        self._poll, self._wait = quick.glClientWaitSync, slow.glClientWaitSync
+        for fn in (self._poll, self._wait):
+            fn.restype = ctypes.c_uint
+            fn.argtypes = [ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint64]
+        self._delete = quick.glDeleteSync
         self._delete.restype, self._delete.argtypes = None, [ctypes.c_void_p]
-        self._flush = gl.glFlush
+        self._flush = quick.glFlush
         self._flush.restype, self._flush.argtypes = None, []
 
     def fence(self) -> int:
@@ -74,7 +79,8 @@ class GLFences:
 
     def wait(self, handle: int, timeout_ns: int) -> bool:
         """True once the fenced commands are complete; waits up to ``timeout_ns`` (0 = poll)."""
-        result = self._wait(handle, 0, max(int(timeout_ns), 0))
+        call = self._wait if timeout_ns > 0 else self._poll  # waiting releases the GIL, polling not
+        result = call(handle, 0, max(int(timeout_ns), 0))
         if result == GL_WAIT_FAILED:
             raise RenderError("glClientWaitSync failed (the OpenGL context was lost?)")
         return result in _DONE
