@@ -195,7 +195,19 @@ def from_dict(table: dict, base_dir: str | Path = ".", source: str = "<dict>") -
             raise ConfigError(f"{source}: key {name} must be a table [{name}]")
         sections[name] = _section(name, globals()[cls] if isinstance(cls, str) else cls, raw,
                                   base_dir, source)
+    _check_loop(sections["loop"], source)
     return RigConfig(**sections, source=source)
+
+
+def _check_loop(loop: "LoopConfig", source: str) -> None:
+    """Keys of [loop] that must agree with each other."""
+    if loop.render_ahead > 0 and loop.content_ahead <= loop.render_ahead:
+        raise ConfigError(f"{source}: loop.content_ahead ({loop.content_ahead}) must be larger than "
+                          f"loop.render_ahead ({loop.render_ahead})",
+                          hint="the content must be ready before a frame can be rendered ahead")
+    if loop.content_ring < loop.content_ahead:
+        raise ConfigError(f"{source}: loop.content_ring ({loop.content_ring}) is smaller than "
+                          f"loop.content_ahead ({loop.content_ahead})", hint="raise loop.content_ring")
 
 
 def _section(name: str, cls: type, raw: dict, base_dir: Path, source: str):

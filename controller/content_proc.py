@@ -12,7 +12,7 @@ loop has anchored the session (``anchor``), it keeps every slot due within
 (``select`` on the socket and the eventfd, with a timeout at the next slot's
 time) otherwise. So a stalled loop does not stall the content: when the loop
 resumes, the content of the slots it dropped is already there. Before the
-anchor it computes the first ``lead`` slots. Between two slots it applies
+anchor it keeps ``lead`` slots past what the loop has consumed. Between two slots it applies
 commands, so a mode change takes effect at the next slot it computes, about
 ``lead`` slots ahead; it answers with that slot, which the loop logs (replay
 applies the change at the same slot).
@@ -21,7 +21,9 @@ Commands (tuples): ``("start", generation, mode, seed, trial_path)``,
 ``("anchor", t0_ns, rate_hz)``, ``("mode", request_id, mode, seed, trial_path)``,
 ``("stop",)``, ``("close",)``.
 Replies: ``("ready", info)``, ``("started", generation)``,
-``("applied", request_id, slot, model_step)``, ``("error", message, hint)``.
+``("applied", request_id, slot, model_step)``, ``("refused", request_id, message,
+hint)`` (the mode change could not be made, e.g. its trial is unreadable now; the
+previous mode goes on), ``("error", message, hint)`` (the content stopped: a fault).
 
 The child runs at the real-time role ``content`` (:mod:`controller.realtime`)
 when the rig config asks for a real-time layout; its garbage collector is
@@ -81,18 +83,19 @@ class ContentProcess:
         self.info = self._expect("ready", _START_TIMEOUT_S)[1]
         self._generation = 0
         self._next_request = 0
-        self.applied: list = []
+        self.applied: list = []  # (request id, slot, model step)
+        self.refused: list = []  # (request id, error, hint)
 
     # -- the seam the loop uses --------------------------------------------------
     def start(self, mode: str, seed: int, trial) -> None:
         """New session from slot 0 (waits until the child has reset the ring)."""
         self._generation += 1
-        self.conn.send(("start", self._generation, mode, int(seed), _trial_path(trial)))
+        self._send(("start", self._generation, mode, int(seed), _trial_path(trial)))
         self._expect("started", 10.0)
 
     def anchor(self, t0_ns: int, rate_hz: float) -> None:
         """The session's slot 0 is due at ``t0_ns``: from now on the child paces by the schedule."""
-        self.conn.send(("anchor", int(t0_ns), float(rate_hz)))
+        self._send(("anchor", int(t0_ns), float(rate_hz)))
 
     def set_mode(self, mode: str, seed: int, trial) -> int:
         """Ask for a mode change at the next slot the child computes; returns a request id.
@@ -100,7 +103,7 @@ class ContentProcess:
         The slot it applied at arrives later: :meth:`poll` -> ``applied``.
         """
         self._next_request += 1
-        self.conn.send(("mode", self._next_request, mode, int(seed), _trial_path(trial)))
+        self._send(("mode", self._next_request, mode, int(seed), _trial_path(trial)))
         self.fill(0)
         return self._next_request
 
@@ -109,15 +112,15 @@ class ContentProcess:
         while self.conn.poll(0):
             self._handle(self._recv())
 
-    def fill(self, up_to: int) -> None:
-        """Wake the child: slots were consumed (it computes ahead by itself)."""
+    def fill(self, next_slot: int) -> None:
+        """Wake the child: slots were consumed (it keeps its lead by the schedule by itself)."""
         try:
             os.eventfd_write(self._wake, 1)
         except BlockingIOError:
             pass
 
     def stop(self) -> None:
-        self.conn.send(("stop",))
+        self._send(("stop",))
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -135,20 +138,33 @@ class ContentProcess:
         for fd in (self._wake, self._memfd):
             os.close(fd)
         self.ring = None
-        self._map.close()
+        try:
+            self._map.close()
+        except BufferError:
+            pass  # arrays still view the ring; the mapping goes with the last of them
 
-    # -- replies ---------------------------------------------------------------------
+    # -- messages --------------------------------------------------------------------
+    def _send(self, msg) -> None:
+        try:
+            self.conn.send(msg)
+        except OSError:
+            self._died()
+
+    def _died(self):
+        raise ModelError(f"the content process (pid {self.proc.pid}) died (exit {self.proc.poll()})",
+                         hint="see the log above for its error; restart the daemon") from None
+
     def _recv(self):
         try:
             return self.conn.recv()
         except (EOFError, OSError):
-            raise ModelError(f"the content process (pid {self.proc.pid}) died (exit "
-                             f"{self.proc.poll()})", hint="see the log above for its error; "
-                             "restart the daemon") from None
+            self._died()
 
     def _handle(self, reply) -> None:
         if reply[0] == "applied":
             self.applied.append(tuple(reply[1:]))
+        elif reply[0] == "refused":
+            self.refused.append(tuple(reply[1:]))
         elif reply[0] == "error":
             raise ModelError(f"content process: {reply[1]}", hint=reply[2])
 
@@ -211,7 +227,12 @@ class _Worker:
             self.schedule = FrameSchedule(msg[1], msg[2])
         elif kind == "mode":
             _, request, mode, seed, trial = msg
-            self.engine.set_mode(mode, seed, self._trial(trial))
+            try:
+                loaded = self._trial(trial)
+            except VPigeonError as exc:  # e.g. the trial changed or vanished since it was checked
+                self.conn.send(("refused", request, str(exc), exc.hint))
+                return
+            self.engine.set_mode(mode, seed, loaded)
             self.conn.send(("applied", request, self.ring.produced, self.engine.steps))
         elif kind == "stop":
             self.engine = None
@@ -219,12 +240,12 @@ class _Worker:
             self.running = False
 
     def _wanted(self, now_ns: int) -> int:
-        """Slots that should exist now: those due within ``lead`` slots (the first ``lead`` before
-        the anchor), within the ring's room."""
+        """Slots that should exist now: those due within ``lead`` slots (before the anchor:
+        ``lead`` past the loop's consumption), within the ring's room."""
         ring = self.ring
         room = ring.consumed + ring.capacity
         if self.schedule is None:
-            return min(room, self.lead)
+            return min(room, ring.consumed + self.lead)
         due = self.schedule.slots_due_by(now_ns + self.lead * self.schedule.period_ns)
         return min(room, max(due, self.lead))
 

@@ -120,17 +120,21 @@ class InlineContent:
     engine_factory : callable
         ``engine_factory() -> ContentEngine`` for a new session.
     capacity : int
-        Slots computed ahead at most.
+        Ring slots.
+    lead : int
+        Slots computed ahead of the slot the loop needs next.
     clock : Clock
     """
 
-    def __init__(self, engine_factory, capacity: int, clock):
+    def __init__(self, engine_factory, capacity: int, lead: int, clock):
+        self.lead = int(lead)
         self.ring = ContentRing(bytearray(ring_nbytes(capacity)), capacity)
         self.engine_factory, self.clock = engine_factory, clock
         self.engine = None
         self._generation = 0
         self._next_request = 0
         self.applied: list = []  # (request id, slot, model step) of mode changes applied
+        self.refused: list = []  # (request id, error, hint): never here (inline changes apply or raise)
 
     def start(self, mode: str, seed: int, trial) -> None:
         """New session: a fresh engine in ``mode`` from slot 0."""
@@ -155,9 +159,10 @@ class InlineContent:
     def anchor(self, t0_ns: int, rate_hz: float) -> None:
         """Paced by the loop's :meth:`fill` calls instead of the schedule."""
 
-    def fill(self, up_to: int) -> None:
-        """Compute slots until ``up_to`` (exclusive) or the ring is full."""
+    def fill(self, next_slot: int) -> None:
+        """The loop needs ``next_slot`` next: compute up to ``lead`` slots past it (ring room allowing)."""
         ring, engine = self.ring, self.engine
+        up_to = next_slot + self.lead
         while ring.produced < up_to and ring.has_room():
             k = ring.produced
             engine.advance_to_slot(k)

@@ -236,6 +236,12 @@ class RigLoop:
         if cmd is not None and cmd.reply is not None:
             cmd.reply({"ok": True, "state": self.state.value, "mode": mode, "frame": slot})
 
+    def mode_refused(self, request_id: int, error: str, hint: str | None) -> None:
+        """A mode change the content source could not make: answer its command; the mode goes on."""
+        cmd = self._pending.pop(request_id, None)
+        if cmd is not None and cmd.reply is not None:
+            cmd.reply({"ok": False, "error": error, "hint": hint or "the previous mode goes on"})
+
     def _cmd_stall(self, args: dict) -> dict:
         """Stall the first presented slot >= ``frame`` (default: the next) for ``ms``."""
         run = self.run_

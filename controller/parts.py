@@ -48,7 +48,7 @@ def open_content(cfg: RigConfig, clock):
         return open_model(cfg), None
     if loop.content == "inline":
         from controller.content_ring import InlineContent
-        return open_model(cfg), InlineContent(None, loop.content_ring, clock)
+        return open_model(cfg), InlineContent(None, loop.content_ring, loop.content_ahead, clock)
     from controller.content_proc import ContentProcess
     priority = cfg.realtime.fifo_priority
     content = ContentProcess(cfg, loop.content_ring, loop.content_ahead,

@@ -221,6 +221,12 @@ def enter_realtime(fifo_priority: int = 0, cpu: int = -1, lock_memory: bool = Fa
         ``sys.setswitchinterval`` (µs); 0 leaves it alone.
     """
     report = RealtimeReport(previous_switch_interval_s=sys.getswitchinterval())
+    if fifo_priority <= 0 and os.sched_getscheduler(0) == os.SCHED_FIFO:
+        # started under SCHED_FIFO (chrt, a unit's CPUSchedulingPolicy): keep that priority for
+        # the loop, but give every other thread its role rather than the inherited priority
+        fifo_priority = os.sched_getparam(0).sched_priority
+        logger.warning("realtime: started under SCHED_FIFO %d with realtime.fifo_priority = 0; "
+                       "applying the layout with the loop at %d", fifo_priority, fifo_priority)
     if switch_interval_us > 0:
         sys.setswitchinterval(switch_interval_us * 1e-6)
     report.switch_interval_s = sys.getswitchinterval()

@@ -72,7 +72,7 @@ class PipelinedStepper:
         need = self.n_fbo if self.run.stop_at is None else min(self.n_fbo, self.run.stop_at)
         deadline = loop.clock.now_ns() + _PRIME_TIMEOUT_NS
         while ring.produced < need:
-            self.content.fill(need)
+            self.content.fill(0)
             self.content.poll()
             if loop.clock.now_ns() > deadline:
                 raise ModelError(f"the content source computed {ring.produced} of the first {need} "
@@ -87,7 +87,7 @@ class PipelinedStepper:
         clock = self.loop.clock
         deadline = clock.now_ns() + 2_000_000_000
         while self.next_commit < self.run.k and clock.now_ns() < deadline:
-            self.content.fill(self.run.k)
+            self.content.fill(self.next_commit)
             self._commit_ready()
             if self.next_commit < self.run.k:
                 clock.sleep_until_ns(clock.now_ns() + 1_000_000)
@@ -126,7 +126,7 @@ class PipelinedStepper:
             last = started
         run.k = k + 1
         self._commit_ready()
-        self.content.fill(k + 1 + self.content.ring.capacity)
+        self.content.fill(k + 1)
         if loop.notifier is not None:
             loop.notifier.watchdog(last)
 
@@ -181,7 +181,7 @@ class PipelinedStepper:
             run.dropped += 1
             run.k = j + 1
             self._commit_ready()
-        self.content.fill(end + self.content.ring.capacity)
+        self.content.fill(end)
         run.after_drop = True
         return True
 
@@ -245,17 +245,21 @@ class PipelinedStepper:
         """Block until slot ``slot``'s content exists (only after a stall longer than the buffer)."""
         clock = self.loop.clock
         while self.content.ring.produced <= slot:
-            self.content.fill(slot + 1)
+            self.content.fill(slot)
             self.content.poll()
             clock.sleep_until_ns(clock.now_ns() + 1_000_000)
         self._commit_ready()
 
     def _take_applied(self) -> None:
-        applied = self.content.applied
+        applied, refused = self.content.applied, self.content.refused
         while applied:
             request, slot, model_step = applied.pop(0)
             mode, seed, trial_arg = self.modes.pop(request)
             self.loop.mode_applied(request, slot, model_step, mode, seed, trial_arg)
+        while refused:
+            request, error, hint = refused.pop(0)
+            self.modes.pop(request, None)
+            self.loop.mode_refused(request, error, hint)
 
 
 assert len(TIME_COLUMNS) == 9  # _commit writes every time column

@@ -71,7 +71,10 @@ sed -e "s#@VID@#${vid,,}#g; s#@PID@#${pid,,}#g; s#@SERIAL_MATCH@#$serial_tty#; s
   "$repo/systemd/99-vpigeon.rules" > "$rules.tmp" && mv "$rules.tmp" "$rules"
 chmod 0644 "$rules"
 if [ ! -e "$root$config" ]; then
-  install -m 0640 "$repo/docs/example-rig.toml" "$root$config"
+  # the rig's real-time layout (controller/realtime.py): loop thread SCHED_FIFO 50, the others below it
+  sed -e 's|^fifo_priority = 0 .*|fifo_priority = 50          # loop thread; render 45, content 40, sync 30, log 20|' \
+    "$repo/docs/example-rig.toml" > "$root$config.tmp" && mv "$root$config.tmp" "$root$config"
+  chmod 0640 "$root$config"
   echo "vpigeon: wrote a starting config to $root$config (edit it for this rig)"
 fi
 if [ "$make_user" = 1 ] && ! id vpigeon >/dev/null 2>&1; then

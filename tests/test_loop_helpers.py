@@ -134,3 +134,77 @@ def ring_rows(run):
     assert n <= run.ring.capacity
     r = run.ring
     return r.times[:n].copy(), r.flags[:n].copy(), r.pose[:n].copy(), r.world_pos_mm[:n].copy()
+
+
+class RingTarget(RecordingTarget):
+    """A ``RecordingTarget`` with the render-ahead ring (``start_ring`` ... ``present_slot``).
+
+    A submitted frame is finished ``raster_ns`` of fake time after its
+    submission (``raster_ns_for(slot)`` overrides it per slot); ``presented``
+    lists ``(slot, patch_on, pos (4, 3))`` of each presented frame.
+    """
+
+    def __init__(self, clock, size_px=(64, 48), raster_ns=2_000_000):
+        super().__init__(clock, size_px)
+        self.raster_ns = raster_ns
+        self.raster_ns_for = None
+        self.n = 0
+        self.presented = []
+
+    def start_ring(self, n):
+        self.n = n
+        self.slot_of = [-1] * n
+        self.done_at = [0] * n
+        self.pos = [np.zeros((4, 3), np.float32) for _ in range(n)]
+
+    def render_slot(self, slot, pos_mm, rot, blank):
+        i = slot % self.n
+        raster = self.raster_ns if self.raster_ns_for is None else self.raster_ns_for(slot)
+        self.slot_of[i], self.done_at[i] = slot, self.clock.t_ns + raster
+        np.copyto(self.pos[i], pos_mm)
+
+    def slot_ready(self, slot, timeout_ns=0):
+        i = slot % self.n
+        if self.slot_of[i] != slot:
+            return False
+        if self.clock.t_ns < self.done_at[i] <= self.clock.t_ns + timeout_ns:
+            self.clock.t_ns = self.done_at[i]  # waited for it
+        return self.clock.t_ns >= self.done_at[i]
+
+    def present_slot(self, slot, patch_on):
+        i = slot % self.n
+        assert self.slot_of[i] == slot and self.clock.t_ns >= self.done_at[i]
+        if self.keep_poses:
+            self.presented.append((slot, patch_on, self.pos[i].copy()))
+        return self.clock.now_ns()
+
+
+def make_pipelined_rig(table=None, model=None, clock=None, render_ahead=2, raster_ns=2_000_000):
+    """A RigLoop running the pipelined stepper on fakes (inline content in the loop thread).
+
+    Returns (loop, runs, target, device, clock, content).
+    """
+    from controller import config
+    from controller.clock import FakeClock
+    from controller.content_ring import InlineContent
+    from controller.loop import RigLoop
+    from controller.session_factory import SessionFactory
+
+    table = dict(table or {})
+    table.setdefault("loop", {}).update(render_ahead=render_ahead, content="inline")
+    cfg = config.from_dict(table)
+    clock = clock or FakeClock()
+    model = model or WalkModel()
+    target, device = RingTarget(clock, raster_ns=raster_ns), RecordingDevice()
+    content = InlineContent(None, cfg.loop.content_ring, cfg.loop.content_ahead, clock)
+    factory = SessionFactory(cfg, model, device, with_log=False, content=content)
+    content.engine_factory = factory.engine
+    runs = []
+
+    def open_session(args, now_ns):
+        run = factory(args, now_ns)
+        runs.append(run)
+        return run
+
+    loop = RigLoop(clock, target, device, open_session, factory.resolve_mode)
+    return loop, runs, target, device, clock, content

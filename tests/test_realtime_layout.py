@@ -1,0 +1,114 @@
+"""The real-time layout: each named thread's scheduling policy, read back from /proc/self/task/*/stat."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import pytest
+
+from conftest import require, require_egl
+from controller.realtime import Role, enter_realtime, leave_realtime, role_of, role_priority, thread_table
+from test_daemon_helpers import rig_bundle  # noqa: F401
+
+LOOP_PRIORITY = 50
+
+
+def _fifo_permitted() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        return True
+    except OSError:
+        return False
+
+
+def _require_fifo():
+    require("SCHED_FIFO (root, CAP_SYS_NICE or an rtprio limit)", _fifo_permitted(),
+            "run as root, or allow it: `ulimit -r 99` / LimitRTPRIO=99 in the unit")
+
+
+def test_roles_and_priorities_are_ordered():
+    order = [role_priority(r, LOOP_PRIORITY) for r in (Role.LOOP, Role.RENDER, Role.CONTENT, Role.SYNC, Role.LOG)]
+    assert order == sorted(order, reverse=True) and len(set(order)) == len(order) and min(order) >= 1
+    assert role_priority(Role.OTHER, LOOP_PRIORITY) == 0 and role_priority(Role.LOOP, 0) == 0
+    assert role_of("llvmpipe-3") is Role.RENDER and role_of("vpigeon-sync-reader") is Role.SYNC
+    assert role_of("vpigeon-session-log") is Role.LOG and role_of("vpigeon-control") is Role.OTHER
+
+
+def test_layout_of_the_loop_process(tmp_path):
+    require_egl()
+    _require_fifo()
+    from controller.records import FrameRing
+    from controller.render.headless import HeadlessTarget
+    from controller.session_log import SessionLog
+    from firmware_bridge.host import SyncClient
+    target = HeadlessTarget((64, 48))  # llvmpipe starts its rasteriser threads here
+    client = SyncClient("sim://").open(timeout_s=5)
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait, name="vpigeon-control", daemon=True)
+    other.start()
+    rt = enter_realtime(LOOP_PRIORITY)
+    log = SessionLog(tmp_path / "s.sqlite", FrameRing(64), {}).start()  # started by the FIFO loop thread
+    try:
+        deadline_rows = None
+        for _ in range(200):  # the log thread steps down as its first act
+            rows = {r["name"]: r for r in thread_table()}
+            if rows["vpigeon-session-log"]["priority"] == role_priority(Role.LOG, LOOP_PRIORITY):
+                deadline_rows = rows
+                break
+            threading.Event().wait(0.01)
+        assert deadline_rows is not None, rows
+        rows = list(deadline_rows.values())
+        by_role = {}
+        for r in rows:
+            role = Role.LOOP if r["tid"] == threading.get_native_id() else role_of(r["name"])
+            by_role.setdefault(role, []).append(r)
+        assert {Role.LOOP, Role.RENDER, Role.SYNC, Role.LOG} <= set(by_role)
+        for role, members in by_role.items():
+            for r in members:
+                if role is Role.OTHER:
+                    assert r["policy"] != os.SCHED_FIFO, r
+                else:
+                    assert r["policy"] == os.SCHED_FIFO and r["priority"] == role_priority(role, LOOP_PRIORITY), r
+        assert all(r["comm"].startswith("llvmpipe") for r in by_role[Role.RENDER])
+        assert rt.switch_interval_s == pytest.approx(0.0005)
+    finally:
+        log.close()
+        leave_realtime(rt)
+        stop.set()
+        client.close()
+        target.close()
+    assert all(r["policy"] != os.SCHED_FIFO for r in thread_table())  # all undone
+
+
+def test_content_process_runs_at_its_role(rig_bundle):
+    _require_fifo()
+    from controller import config
+    from controller.content_proc import ContentProcess
+    content = ContentProcess(config.from_dict({"model": {"bundle": str(rig_bundle)}}), 16, 4,
+                             {"priority": LOOP_PRIORITY})
+    try:
+        with open(f"/proc/{content.proc.pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        assert int(fields[38]) == os.SCHED_FIFO
+        assert int(fields[37]) == role_priority(Role.CONTENT, LOOP_PRIORITY)
+    finally:
+        content.close()
+
+
+def test_the_daemon_logs_the_layout_it_applied(tmp_path, rig_bundle):
+    require_egl()
+    _require_fifo()
+    from controller import config
+    from controller.daemon import Daemon
+    from controller.session_read import read_meta
+    from test_daemon_helpers import write_config
+    cfg = config.load(write_config(tmp_path, rig_bundle, extra="[realtime]\nfifo_priority = 50\n"))
+    assert Daemon(cfg, seconds=0.3, environ={}).run() == 0
+    (session,) = (tmp_path / "sessions").glob("*.sqlite")
+    rt = read_meta(session)["realtime"]
+    assert rt["sched_fifo"] is True
+    roles = {r["role"]: r for r in rt["threads"]}
+    assert roles["loop"]["priority"] == 50 and roles["render"]["priority"] == 45
+    assert roles["sync"]["priority"] == 30
