@@ -114,3 +114,69 @@ class SyncEventSource(Protocol):
     def drain_photodiode(self) -> list:
         """``[(edge, device_us, host_ns), ...]``."""
         ...
+
+
+@runtime_checkable
+class RingRenderTarget(RenderTarget, Protocol):
+    """A render target with a render-ahead ring (extension; ``loop.render_ahead`` >= 1).
+
+    Slot ``j`` is drawn into framebuffer ``j % n``; the photodiode patch is
+    drawn at present, when it is known (it alternates per presented frame).
+    """
+
+    def start_ring(self, n: int) -> None:
+        """Allocate ``n`` framebuffers (render-ahead + 1)."""
+        ...
+
+    def render_slot(self, slot: int, pos_mm: np.ndarray, rot: np.ndarray, blank: bool) -> None:
+        """Submit slot ``slot``'s frame, (4, 3) and (4, 3, 3) float32 poses; returns before it is done."""
+        ...
+
+    def slot_ready(self, slot: int, timeout_ns: int = 0) -> bool:
+        """True when its frame is finished (waits up to ``timeout_ns``; 0 polls)."""
+        ...
+
+    def present_slot(self, slot: int, patch_on: bool) -> int:
+        """Show its (finished) frame with the patch; host monotonic ns of the present."""
+        ...
+
+
+@runtime_checkable
+class ContentSource(Protocol):
+    """Per-slot content computed ahead into a ``ContentRing`` (extension; the pipelined loop).
+
+    :class:`controller.content_proc.ContentProcess` (its own process) and
+    :class:`controller.content_ring.InlineContent` (the calling thread) implement it.
+    ``applied`` collects ``(request, slot, model_step)`` of mode changes, ``refused``
+    ``(request, error, hint)``.
+    """
+
+    ring: object  # controller.content_ring.ContentRing
+    applied: list
+    refused: list
+
+    def start(self, mode: str, seed: int, trial) -> None:
+        """A new session from slot 0 in ``mode``."""
+        ...
+
+    def anchor(self, t0_ns: int, rate_hz: float) -> None:
+        """Slot 0 is due at ``t0_ns``: pace by the schedule from now on."""
+        ...
+
+    def set_mode(self, mode: str, seed: int, trial) -> int:
+        """Ask for a mode change at the next slot computed; returns a request id."""
+        ...
+
+    def poll(self) -> None:
+        """Take replies (``applied``/``refused``) without blocking."""
+        ...
+
+    def fill(self, next_slot: int) -> None:
+        """The loop needs ``next_slot`` next (and has released the rows below it)."""
+        ...
+
+    def stop(self) -> None:
+        ...
+
+    def close(self) -> None:
+        ...

@@ -34,6 +34,8 @@ import logging
 import queue
 from typing import Any, Callable
 
+from controller.interfaces import ContentSource
+from controller.modes import ContentEngine
 from controller.realtime import controlled_collect
 from controller.records import MODE_NAMES, FrameRing
 from controller.schedule import FrameSchedule
@@ -93,8 +95,8 @@ class SessionRun:
 
     ring: FrameRing
     schedule: FrameSchedule
-    engine: Any = None  # ContentEngine (serial)
-    content: Any = None  # content source (pipelined)
+    engine: ContentEngine | None = None  # the serial loop's engine
+    content: ContentSource | None = None  # the pipeline's content source
     render_ahead: int = 0
     log: Any = None  # SessionLog or None
     stop_at: int | None = None  # first slot not to run (--seconds)

@@ -34,6 +34,7 @@ from controller.records import (COL_DROP_REASON, COL_DROPPED, COL_FRAME, COL_MOD
                                 COL_PULSE_STATUS, COL_RENDER_DONE, COL_RENDER_START,
                                 COL_SCHEDULED, COL_STARTED, NO_TIME, PULSE_NOT_ASKED, TIME_COLUMNS,
                                 DropReason, Mode)
+from controller.interfaces import ContentSource, RingRenderTarget
 from controller.slot_serial import pulse_status_code
 from vpigeon.errors import ModelError
 
@@ -46,11 +47,21 @@ _MIN_GUARD_NS = 1_000_000
 
 
 class PipelinedStepper:
-    """Steps one session's slots with content and frames prepared ahead."""
+    """Steps one session's slots with content and frames prepared ahead.
+
+    Parameters
+    ----------
+    loop : RigLoop
+        Its ``clock``, ``target`` (a :class:`controller.interfaces.RingRenderTarget`),
+        ``device`` and ``notifier``.
+    run : SessionRun
+        With ``content`` (a :class:`controller.interfaces.ContentSource`) and ``render_ahead``.
+    """
 
     def __init__(self, loop, run):
         self.loop, self.run = loop, run
-        self.content = run.content
+        self.content: ContentSource = run.content
+        self.target: RingRenderTarget = loop.target
         self.K = int(run.render_ahead)
         self.n_fbo = self.K + 1
         self.on_present = getattr(loop.device, "on_present", None)
