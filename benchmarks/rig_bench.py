@@ -56,6 +56,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
                    help="the pipelined loop's content source (default: its own process)")
     p.add_argument("--variants", default="ours,serial",
                    help="comma-separated variants to run: ours, serial (default both)")
+    p.add_argument("--serial-seconds", type=float, default=None,
+                   help="length of the serial (baseline) run (default: --seconds)")
     p.add_argument("--device", choices=DEVICE_KINDS, default="sim",
                    help="sim:// (in-process) or host (C firmware host build on a pty)")
     p.add_argument("--naive-seconds", type=float, default=0.0,
@@ -150,9 +152,10 @@ def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
     with CpuBurners(args.load), device_url(args.device) as url:
         info["sync_url"] = url
         for name, ahead in tqdm(variants, desc="bench variants", unit="variant", disable=None):
-            spec = RunSpec(args.seconds, size, args.mode, trial, url, prio, ahead, samples=args.samples,
+            seconds = args.serial_seconds if name == "serial" and args.serial_seconds else args.seconds
+            spec = RunSpec(seconds, size, args.mode, trial, url, prio, ahead, samples=args.samples,
                            trace_memory=args.tracemalloc, content=args.content)
-            runs[name] = run_rig(spec, work_dir / name, warmup_s)
+            runs[name] = run_rig(spec, work_dir / name, min(warmup_s, seconds / 5))
         info["gl"] = next(iter(runs.values()))["totals"]["render"] if runs else None
     if args.naive_seconds > 0:
         with CpuBurners(args.load), device_url(args.device) as url:
@@ -180,7 +183,8 @@ def build_report(args, argv: list[str], summaries: dict, info: dict) -> dict:
         ratios.update({f"{n}_vs_naive": report.ratios(summaries[n], summaries["naive"]) for n in rig_names})
     return {
         "format": "vpigeon-bench-rig", "version": 2, "command": " ".join(argv),
-        "spec": {"seconds": args.seconds, "resolution": args.resolution, "mode": args.mode,
+        "spec": {"seconds": args.seconds, "serial_seconds": args.serial_seconds or args.seconds,
+                 "resolution": args.resolution, "mode": args.mode,
                  "load": args.load, "device": args.device, "rate_hz": 120.0, "samples": args.samples,
                  "fifo": args.fifo, "render_ahead": args.render_ahead, "content": args.content},
         "machine": machine(info.get("gl")), "bundle": bundle_info(), "info": info, "variants": summaries,
