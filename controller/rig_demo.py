@@ -74,10 +74,10 @@ def render_preview(session: Path, out_png: Path, size_px=(640, 480)) -> Path:
 
 
 def run_demo(out_dir: str | Path = "demo-out", seconds: float = 20.0, bundle: Path | None = None,
-             fifo_priority: int = 10) -> dict:
+             fifo_priority: int = 50) -> dict:
     """Run the daemon for ``seconds``, print the summary, write ``preview.png``; returns the summary.
 
-    ``fifo_priority`` > 0 (default 10) runs the loop under SCHED_FIFO where permitted (else
+    ``fifo_priority`` > 0 (default 50, as installed) runs the real-time layout where permitted (else
     a warning and ordinary scheduling); 0 leaves the scheduler alone.
     """
     out_dir = Path(out_dir).resolve()
