@@ -8,11 +8,16 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test clean
 
+EXTRAS := test,nwb
+PIPLOG := $(VENV)/pip.log
+
+# pip's output goes to .venv/pip.log and is shown only when an install fails.
 $(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
-	touch $(STAMP)
+	@echo "installing vpigeon[$(EXTRAS)] into $(VENV) (log: $(PIPLOG))"
+	@$(PYTHON) -m venv $(VENV)
+	@$(PY) -m pip install -q --upgrade pip > $(PIPLOG) 2>&1 || { cat $(PIPLOG); exit 1; }
+	@$(PY) -m pip install -q -e '.[$(EXTRAS)]' >> $(PIPLOG) 2>&1 || { cat $(PIPLOG); exit 1; }
+	@touch $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/vpigeon demo
