@@ -2,20 +2,22 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from controller.replay import replay
+from vpigeon.cliutil import ArgumentParser
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vpigeon replay", description=(
+    p = ArgumentParser(prog="vpigeon replay", description=(
         "Regenerate the model frames of a session from its logged seed, bundle and mode "
         "changes, and check they equal the logged poses bit for bit. Exit 0 when they do."))
     p.add_argument("session", type=Path)
     p.add_argument("--bundle", type=Path, help="bundle directory (default: the logged one)")
     args = p.parse_args(argv[1:])
     result = replay(args.session, args.bundle)
+    for note in result.notes:
+        print(f"note: {note}")
     if result.ok:
         print(f"replay OK: {result.frames} frames match bit for bit")
         return 0

@@ -1,8 +1,13 @@
-"""``vpigeon session summary SESSION [--json]``, ``vpigeon session export SESSION --csv|--npz [--out F]``."""
+"""``vpigeon session``: list, summarise, report on and export session logs.
+
+    vpigeon session list DIR... [--json]
+    vpigeon session summary SESSION [--json]
+    vpigeon session report SESSION_OR_DIR... --out DIR [--config rig.toml]
+    vpigeon session export SESSION --csv|--npz|--nwb [--out FILE]
+"""
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 from pathlib import Path
@@ -12,6 +17,8 @@ import numpy as np
 from controller.kinematics import SEGMENTS
 from controller.records import MODE_NAMES
 from controller.session_read import read_frames, read_meta, summarize
+from vpigeon.cliutil import ArgumentParser, output_dir, output_file
+from vpigeon.errors import SessionError
 
 
 def _fmt_stats(name: str, st: dict) -> str:
@@ -64,25 +71,89 @@ def export_csv(session: Path, out: Path) -> Path:
     return out
 
 
-def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="vpigeon session", description="Inspect a session log.")
-    sub = p.add_subparsers(dest="cmd", required=True)
+_EXPORTS = {"csv": ".csv", "npz": ".npz", "nwb": ".nwb"}
+
+
+def _parser() -> ArgumentParser:
+    p = ArgumentParser(prog="vpigeon session", description="Inspect session logs.")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    ls = sub.add_parser("list", help="one line per session of a folder")
+    ls.add_argument("paths", nargs="+", type=Path, metavar="DIR", help="session folder(s) or files")
+    ls.add_argument("--json", action="store_true")
     s = sub.add_parser("summary", help="timing stats, drops, sync gaps")
     s.add_argument("session", type=Path)
     s.add_argument("--json", action="store_true")
-    e = sub.add_parser("export", help="frames to CSV or NPZ")
+    r = sub.add_parser("report", help="HTML page per session (plots, provenance, verdict)")
+    r.add_argument("sessions", nargs="+", type=Path, metavar="SESSION",
+                   help="session files, or folders (all their sessions: the report of a day)")
+    r.add_argument("--out", type=Path, required=True, help="output folder (created when missing)")
+    r.add_argument("--config", help="rig TOML whose [report] thresholds judge (default: the session's)")
+    e = sub.add_parser("export", help="frames to CSV, NPZ or NWB")
     e.add_argument("session", type=Path)
     fmt = e.add_mutually_exclusive_group(required=True)
-    fmt.add_argument("--csv", action="store_true")
-    fmt.add_argument("--npz", action="store_true")
-    e.add_argument("--out", type=Path, help="output file (default: next to the session)")
-    args = p.parse_args(argv[1:])
-    if args.cmd == "summary":
-        summary = summarize(args.session)
-        print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
-        return 0
-    ext = ".csv" if args.csv else ".npz"
-    out = args.out or args.session.with_suffix(ext)
-    (export_csv if args.csv else export_npz)(args.session, out)
+    for name in _EXPORTS:
+        fmt.add_argument(f"--{name}", action="store_true")
+    e.add_argument("--out", type=Path, help="output file (default: next to the session; folders are created)")
+    return p
+
+
+def _session_file(path: Path) -> Path:
+    if path.is_dir():
+        raise SessionError(f"{path} is a folder, not a session file",
+                           hint=f"`vpigeon session list {path}` lists its sessions; give one .sqlite file")
+    return path
+
+
+def _cmd_list(args) -> int:
+    from controller.session_list import format_rows, list_sessions
+    rows = list_sessions(args.paths)
+    print(json.dumps(rows, indent=2) if args.json else format_rows(rows))
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from controller import config
+    from controller.session_list import session_files
+    from controller.session_report import report_session, write_index
+    override = config.load(args.config).report if args.config else None
+    files = session_files(args.sessions)
+    if not files:
+        raise SessionError(f"no session files in {', '.join(map(str, args.sessions))}",
+                           hint="give .sqlite session files or the folder that holds them")
+    out = output_dir(args.out)
+    rows = []
+    for path in files:
+        row = report_session(path, out, override)
+        rows.append(row)
+        print(f"{row['page']}: {row['verdict']}")
+    if len(rows) > 1:
+        print(f"wrote {write_index(rows, out)}")
+    return 0
+
+
+def _cmd_export(args) -> int:
+    kind = next(k for k in _EXPORTS if getattr(args, k))
+    session = _session_file(args.session)
+    if not session.is_file():
+        read_meta(session)  # the reader's error: no such session file
+    out = output_file(args.out or session.with_suffix(_EXPORTS[kind]), what=f"{kind.upper()} export")
+    if kind == "nwb":
+        from controller.session_nwb import export_nwb
+        export_nwb(session, out)
+    else:
+        (export_csv if kind == "csv" else export_npz)(session, out)
     print(f"wrote {out}")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    args = _parser().parse_args(argv[1:])
+    if args.cmd == "list":
+        return _cmd_list(args)
+    if args.cmd == "report":
+        return _cmd_report(args)
+    if args.cmd == "export":
+        return _cmd_export(args)
+    summary = summarize(_session_file(args.session))
+    print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0

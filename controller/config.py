@@ -68,6 +68,9 @@ class SessionConfig:
     mode: str = "generate"
     seed: int = 0
     trial: Path | None = None
+    subject: str = ""  # default session labels (`vpigeon ctl start --subject/--condition/--notes`)
+    condition: str = ""
+    notes: str = ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,6 +111,17 @@ class CalibrationConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class ReportConfig:
+    """Thresholds of the verdict of `vpigeon session report` (usable / not usable)."""
+
+    max_drop_fraction: float = 0.001  # dropped / all slots
+    max_late_fraction: float = 0.001  # shown late (presented - scheduled > one period) / shown
+    max_p99_lateness_ms: float = 8.0  # 99th percentile of presented - scheduled (ms)
+    max_missing_ack_fraction: float = 0.001  # shown frames without a device ACK / shown
+    max_missing_photodiode_fraction: float = 1.0  # shown frames without a photodiode edge / shown (1 = off)
+
+
+@dataclasses.dataclass(frozen=True)
 class RigConfig:
     display: DisplayConfig = DisplayConfig()
     render: RenderConfig = RenderConfig()
@@ -119,6 +133,7 @@ class RigConfig:
     realtime: RealtimeConfig = RealtimeConfig()
     control: ControlConfig = ControlConfig()
     calibration: CalibrationConfig = CalibrationConfig()
+    report: ReportConfig = ReportConfig()
     source: str = "<defaults>"
 
     def as_dict(self) -> dict:
@@ -144,6 +159,14 @@ _CHECKS = {
     "session.flush_interval_s": lambda v: 0.01 <= v <= 0.5,
     "session.mode": lambda v: v in MODES,
     "session.seed": lambda v: 0 <= v < 2**63,
+    "session.subject": lambda v: len(v) <= 200 and "\n" not in v,
+    "session.condition": lambda v: len(v) <= 200 and "\n" not in v,
+    "session.notes": lambda v: len(v) <= 10_000,
+    "report.max_drop_fraction": lambda v: 0 <= v <= 1,
+    "report.max_late_fraction": lambda v: 0 <= v <= 1,
+    "report.max_p99_lateness_ms": lambda v: 0 <= v <= 10_000,
+    "report.max_missing_ack_fraction": lambda v: 0 <= v <= 1,
+    "report.max_missing_photodiode_fraction": lambda v: 0 <= v <= 1,
     "arena.shape": lambda v: v in ("circle", "rectangle"),
     "arena.radius_mm": lambda v: v > 0,
     "arena.size_mm": lambda v: all(c > 0 for c in v),

@@ -24,6 +24,7 @@ from controller.parts import apply_calibration, open_device, open_model, open_ta
 from controller.realtime import enter_realtime, leave_realtime
 from controller.sdnotify import SdNotifier
 from controller.session_factory import SessionFactory
+from controller.startup_report import report_startup
 from vpigeon.errors import VPigeonError
 
 logger = logging.getLogger(__name__)
@@ -73,6 +74,7 @@ class Daemon:
             raise VPigeonError(f"cannot open the control socket {cfg.control.socket} ({exc})",
                                hint="set control.socket in the rig config to a writable path "
                                     "shorter than 108 bytes") from None
+        factory.extra_meta["rig"] = report_startup(cfg, model, target, device, calibration)
 
     def run(self) -> int:
         """Run until shutdown; returns the exit code (0 on a clean stop)."""

@@ -12,13 +12,17 @@ float32 bytes.
 from __future__ import annotations
 
 import dataclasses
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from controller import config as rig_config
-from controller.session_factory import SessionFactory, bundle_hashes
+from controller.provenance import bundle_hashes, file_sha256
+from controller.session_factory import SessionFactory
 from controller.session_read import read_events, read_frames, read_meta
+from controller.session_ro import connect_ro
+from controller.session_trials import read_trials, trial_at, trial_bytes
 from vpigeon.errors import SessionError
 
 
@@ -28,6 +32,7 @@ class ReplayResult:
     mismatches: int
     first_mismatch: int | None
     max_abs_diff: float
+    notes: list = dataclasses.field(default_factory=list)  # e.g. a trial that changed since
 
     @property
     def ok(self) -> bool:
@@ -74,10 +79,66 @@ def replay(session: str | Path, bundle: str | Path | None = None, model=None) ->
         raise SessionError(f"{session}: frame ids are not 0..{len(ids) - 1} without gaps")
     factory = SessionFactory(cfg, model, None, with_log=False)
     engine = factory.engine()
-    changes: dict[int, list[dict]] = {}
-    for ev in read_events(session):
-        if ev["kind"] == "mode":
-            changes.setdefault(ev["frame_id"], []).append(ev["detail"])
+    with tempfile.TemporaryDirectory(prefix="vpigeon-replay-") as tmp:
+        trials = _TrialSource(session, cfg, Path(tmp))
+        changes: dict[int, list[dict]] = {}
+        for ev in read_events(session):
+            if ev["kind"] == "mode":
+                changes.setdefault(ev["frame_id"], []).append(trials.resolve(ev["frame_id"], ev["detail"]))
+        result = _compare(frames, factory, engine, changes)
+    result.notes = trials.notes
+    return result
+
+
+class _TrialSource:
+    """Playback trials for replay: the copy stored in the session, checked against the original.
+
+    A mode event's trial path is swapped for a file holding the session's
+    stored bytes (``controller.session_trials``); when the original still
+    exists and its sha256 differs, a note says so (the stored copy is what
+    the session played). Sessions without stored trials use the path as is.
+    """
+
+    def __init__(self, session, cfg, tmp: Path):
+        self.session, self.tmp, self.notes = Path(session), tmp, []
+        self.default = str(cfg.session.trial) if cfg.session.trial else None
+        db = connect_ro(session)
+        try:
+            self.rows = read_trials(db)
+            self._bytes = {r["sha256"]: trial_bytes(db, r["sha256"], session) for r in self.rows}
+        finally:
+            db.close()
+
+    def resolve(self, frame_id: int, detail: dict) -> dict:
+        if detail.get("mode") != "playback":
+            return detail
+        path = detail.get("trial") or self.default
+        row = trial_at(self.rows, path, frame_id) if path else None
+        if row is None:
+            if path and not Path(path).is_file():
+                raise SessionError(f"{self.session}: trial {path} (frame {frame_id}) is gone and the "
+                                   "session holds no copy of it (it predates stored trials)",
+                                   hint="put the trial file back at that path")
+            return detail
+        self._check_original(path, row)
+        copy = self.tmp / f"{row['sha256']}.npz"
+        if not copy.exists():
+            copy.write_bytes(self._bytes[row["sha256"]])
+        return {**detail, "trial": str(copy)}
+
+    def _check_original(self, path: str, row: dict) -> None:
+        where = Path(path)
+        if not where.is_file():
+            self.notes.append(f"trial {path} has moved or is gone; replaying the copy stored in the session")
+            return
+        now = file_sha256(where)
+        if now != row["sha256"]:
+            self.notes.append(f"trial {path} changed since the session: sha256 {now} != {row['sha256']} "
+                              "(the session's); replaying the copy stored in the session")
+
+
+def _compare(frames: dict, factory, engine, changes: dict) -> ReplayResult:
+    ids = frames["frame_id"]
     mismatches, first, worst = 0, None, 0.0
     for k in range(len(ids)):
         for detail in changes.get(k, ()):

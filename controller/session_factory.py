@@ -10,37 +10,62 @@ from __future__ import annotations
 
 import datetime
 import hashlib
+import logging
 import platform
 import socket
 import sqlite3
 from pathlib import Path
 
-import numpy as np
-
 from controller.arena import Arena
 from controller.config import RigConfig
 from controller.loop import SessionRun
 from controller.modes import ContentEngine
+from controller.provenance import bundle_digest, bundle_hashes, software
 from controller.records import FrameRing
 from controller.schedule import FrameSchedule
 from controller.trial import load_trial
-from vpigeon import __version__
 from vpigeon.errors import ConfigError, SessionError
 
+logger = logging.getLogger(__name__)
 
-def bundle_hashes(bundle_dir: Path) -> dict[str, str]:
-    """sha256 of every file in the bundle directory (session metadata)."""
+#: session labels a ``start`` request may carry (else ``[session]`` defaults), with their longest length
+LABELS = {"subject": 200, "condition": 200, "notes": 10_000}
+
+
+def versions() -> dict:
+    """Software versions and the git commit (session metadata key ``versions``)."""
+    return software()
+
+
+def session_labels(args: dict, session_cfg) -> dict[str, str]:
+    """``subject``, ``condition``, ``notes`` of a start request, else the config's; validated.
+
+    Raises
+    ------
+    ConfigError
+        When a label is not a string, too long, or (subject/condition) has a line break.
+    """
     out = {}
-    for path in sorted(Path(bundle_dir).rglob("*")):
-        if path.is_file():
-            out[str(path.relative_to(bundle_dir))] = hashlib.sha256(path.read_bytes()).hexdigest()
+    for key, longest in LABELS.items():
+        value = args.get(key)
+        value = getattr(session_cfg, key, "") if value is None else value
+        if not isinstance(value, str):
+            raise ConfigError(f"session {key} must be text, got {value!r}",
+                              hint=f"pass --{key} TEXT to `vpigeon ctl start`")
+        if len(value) > longest or (key != "notes" and ("\n" in value or "\r" in value)):
+            raise ConfigError(f"session {key} {value[:40]!r}... is too long or spans lines "
+                              f"(at most {longest} characters{'' if key == 'notes' else ', one line'})",
+                              hint=f"shorten --{key}")
+        out[key] = value
     return out
 
 
-def versions() -> dict[str, str]:
-    import onnxruntime
-    return {"vpigeon": __version__, "python": platform.python_version(),
-            "numpy": np.__version__, "onnxruntime": onnxruntime.__version__}
+def _read_config_text(source: str) -> str | None:
+    """The rig TOML as read at start-up (None for a config not from a file)."""
+    try:
+        return Path(source).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
 
 
 class SessionFactory:
@@ -65,6 +90,7 @@ class SessionFactory:
         self.extra_meta = extra_meta or {}
         self.model_fps = cfg.model.fps or float(model.fps)
         self.order = int(model.order)
+        self.config_text = _read_config_text(cfg.source)  # read once, near config.load: what runs
 
     def resolve_mode(self, args: dict):
         """``(mode, seed, trial)`` from a start/mode request, validated."""
@@ -93,6 +119,7 @@ class SessionFactory:
 
     def __call__(self, args: dict, now_ns: int) -> SessionRun:
         mode, seed, trial = self.resolve_mode(args)
+        labels = session_labels(args, self.cfg.session)
         cfg = self.cfg
         schedule = FrameSchedule(now_ns, cfg.display.refresh_hz, cfg.loop.drop_threshold)
         engine = self.engine()
@@ -102,9 +129,9 @@ class SessionFactory:
         stop_at = int(round(float(seconds) * cfg.display.refresh_hz)) if seconds else None
         run = SessionRun(engine=engine, ring=ring, schedule=schedule, stop_at=stop_at)
         if self.with_log:
-            run.log = self._open_log(args, mode, seed, schedule, ring)
+            run.log = self._open_log(args, mode, seed, schedule, ring, labels)
             run.info["path"] = str(run.log.path)
-            run.log.event("session_start", 0, {"mode": mode, "seed": seed})
+            run.log.event("session_start", 0, {"mode": mode, "seed": seed, **labels})
             run.log.event("mode", 0, {"mode": mode, "seed": seed, "trial": args.get("trial")
                                       or (str(cfg.session.trial) if mode == "playback" else None),
                                       "model_step": 0})
@@ -114,23 +141,36 @@ class SessionFactory:
         """Expected present-to-photodiode delay: the config's, else the calibration's, else 0."""
         return self.cfg.sync.display_latency_ms or self.calibration.get("display_latency_ms", 0.0)
 
-    def _open_log(self, args, mode, seed, schedule, ring):
-        from controller.session_log import SessionLog
+    def _open_log(self, args, mode, seed, schedule, ring, labels):
+        from controller.session_observer import ObservedSessionLog
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
         path = Path(args.get("path") or self.cfg.session.log_dir / f"session-{stamp}.sqlite")
-        meta = {"format": "vpigeon-session", "version": 1, "config": self.cfg.as_dict(),
-                "bundle": str(self.cfg.model.bundle), "bundle_hashes": bundle_hashes(self.cfg.model.bundle),
-                "seed": seed, "mode": mode, "calibration": self.calibration, "versions": versions(),
-                "host": {"hostname": socket.gethostname(), "platform": platform.platform()},
+        meta = {**self._base_meta(), **labels, "seed": seed, "mode": mode,
                 "started_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-                "t0_ns": schedule.t0_ns, "period_ns": schedule.period_ns,
-                "display_hz": self.cfg.display.refresh_hz, "model_fps": self.model_fps,
-                "order": self.order, **self.extra_meta}
+                "t0_ns": schedule.t0_ns, "period_ns": schedule.period_ns, **self.extra_meta}
         try:
-            return SessionLog(path, ring, meta, self.cfg.session.flush_interval_s,
-                              sync_source=self.device,
-                              display_latency_ns=int(self._display_latency_ms() * 1e6),
-                              period_ns=schedule.period_ns).start()
+            return ObservedSessionLog(path, ring, meta, self.cfg.session.flush_interval_s,
+                                      sync_source=self.device,
+                                      display_latency_ns=int(self._display_latency_ms() * 1e6),
+                                      period_ns=schedule.period_ns,
+                                      default_trial=str(self.cfg.session.trial or "") or None).start()
         except (OSError, sqlite3.Error) as exc:
             raise SessionError(f"cannot create the session log {path} ({exc})",
                                hint="make session.log_dir in the rig config a writable directory") from None
+
+    def _base_meta(self) -> dict:
+        """Provenance every session records (docs/rig.md, "Session log")."""
+        cfg, hashes = self.cfg, bundle_hashes(self.cfg.model.bundle)
+        text = self.config_text
+        now = _read_config_text(cfg.source)
+        rig = self.extra_meta.get("rig") or {}
+        return {"format": "vpigeon-session", "version": 1, "config": cfg.as_dict(),
+                "config_text": text,
+                "config_sha256": hashlib.sha256(text.encode()).hexdigest() if text is not None else None,
+                "config_changed_since_start": (now != text) if text is not None else None,
+                "bundle": str(cfg.model.bundle), "bundle_hashes": hashes,
+                "bundle_sha256": bundle_digest(hashes), "calibration": self.calibration,
+                "calibration_sha256": self.calibration.get("sha256"),
+                "display": rig.get("display"), "versions": versions(),
+                "host": {"hostname": socket.gethostname(), "platform": platform.platform()},
+                "display_hz": cfg.display.refresh_hz, "model_fps": self.model_fps, "order": self.order}

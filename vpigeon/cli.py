@@ -8,10 +8,14 @@ code in ``model_export``. A subcommand module exposes ``main(argv) -> int``.
 from __future__ import annotations
 
 import importlib
+import logging
+import os
 import sys
 from typing import Sequence
 
 from vpigeon import __version__
+from vpigeon import logsetup
+from vpigeon.cliutil import suggest
 from vpigeon.errors import VPigeonError
 
 # One dict per package; each package edits only its own. name -> (module exposing main(argv), help)
@@ -61,15 +65,53 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def _usage() -> str:
     width = max((len(n) for n in COMMANDS), default=8)
-    lines = [f"vpigeon {__version__}", "", "usage: vpigeon COMMAND [ARGS...]", "", "commands:"]
+    lines = [f"vpigeon {__version__}", "", "usage: vpigeon [--log-level LEVEL] COMMAND [ARGS...]", "",
+             "commands:"]
     lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in COMMANDS.items()]
-    lines += ["", "Run `vpigeon COMMAND --help` for a command's options."]
+    lines += ["", "options:", "  --log-level LEVEL  debug, info, warning, error (default: info for run "
+              "and demo, else warning)", "  --version          print the version",
+              "", "Run `vpigeon COMMAND --help` for a command's options."]
     return "\n".join(lines)
+
+
+def _split_global(args: list[str]) -> tuple[str | None, list[str]]:
+    """``--log-level LEVEL`` (or ``--log-level=LEVEL``) before the command -> (level, rest)."""
+    level = None
+    while args and args[0].startswith("--log-level"):
+        opt = args.pop(0)
+        if "=" in opt:
+            level = opt.split("=", 1)[1]
+        elif args:
+            level = args.pop(0)
+        else:
+            raise VPigeonError("--log-level needs a value", hint=f"one of {', '.join(logsetup.LEVELS)}")
+    return level, args
+
+
+def _fail(exc: VPigeonError) -> int:
+    print(f"error: {exc}", file=sys.stderr)
+    print(f"hint: {exc.hint}", file=sys.stderr)
+    return 2
+
+
+def _closed_stdout() -> int:
+    """stdout's reader went away (``vpigeon ctl status | head``): stop quietly, as a pipe tool does."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail again
+    return 128 + 13  # the shell's code for SIGPIPE
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit code."""
     args = list(sys.argv[1:] if argv is None else argv)
+    try:
+        level_name, args = _split_global(args)
+        level = logsetup.parse_level(level_name or "warning")
+    except VPigeonError as exc:
+        return _fail(exc)
+    except ValueError:
+        return _fail(VPigeonError(f"--log-level {level_name!r} is not a log level",
+                                  hint=f"use one of {', '.join(logsetup.LEVELS)}"))
     if not args or args[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0
@@ -78,18 +120,40 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     name = args[0]
     if name not in COMMANDS:
-        print(f"error: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        close = suggest(name, COMMANDS)
+        print(f"error: unknown command {name!r}", file=sys.stderr)
+        print(f"hint: did you mean {close!r}?" if close else "hint: the commands are listed below",
+              file=sys.stderr)
+        print(f"\n{_usage()}", file=sys.stderr)
         return 2
-    module = importlib.import_module(COMMANDS[name][0])
+    if level_name is None:
+        level = logsetup.parse_level(logsetup.DEFAULT_LEVEL.get(name, "warning"))
+    handler = logsetup.configure(level)
     try:
-        return int(module.main([name, *args[1:]]) or 0)
+        return _run(name, args)
+    finally:
+        logsetup.remove(handler)
+
+
+def _run(name: str, args: list[str]) -> int:
+    try:
+        module = importlib.import_module(COMMANDS[name][0])
+        code = int(module.main([name, *args[1:]]) or 0)
+        sys.stdout.flush()  # a closed pipe shows up here, inside the handler below
+        return code
     except VPigeonError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        print(f"hint: {exc.hint}", file=sys.stderr)
-        return 2
+        return _fail(exc)
+    except BrokenPipeError:
+        return _closed_stdout()
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        logging.getLogger(__name__).debug("unhandled OSError", exc_info=True)
+        return _fail(VPigeonError(f"{exc.filename}: {exc.strerror or exc}",
+                                  hint="check that the path exists and that you may read/write it"))
 
 
 if __name__ == "__main__":  # pragma: no cover

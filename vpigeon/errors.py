@@ -72,3 +72,9 @@ class SessionError(VPigeonError):
     """A session log is missing, corrupt, or does not replay."""
 
     default_hint = "check the session path; `vpigeon session summary` lists what it holds"
+
+
+class OutputPathError(VPigeonError):
+    """An output file or folder cannot be written (names the path; raised before any work)."""
+
+    default_hint = "choose a path in a folder you can write to (missing folders are created)"
