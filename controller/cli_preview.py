@@ -24,7 +24,6 @@ rig's default camera instead).
 
 from __future__ import annotations
 
-import argparse
 import math
 from pathlib import Path
 from typing import Iterator
@@ -32,6 +31,7 @@ from typing import Iterator
 import numpy as np
 
 from controller.kinematics import BodyIntegrator, StartPose, representation_to_world
+from vpigeon.cliutil import ArgumentParser, output_file
 from vpigeon.errors import DataFormatError, RenderError
 
 DEFAULT_BUNDLE = Path(__file__).parent / "default_bundle"
@@ -98,8 +98,8 @@ def container_poses(path: Path, sequence: int) -> tuple[float, Poses]:
     return fps, iter(zip(pos, rot))
 
 
-def _build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vpigeon preview", description=__doc__.split("\n")[0])
+def _build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="vpigeon preview", description=__doc__.split("\n")[0])
     p.add_argument("--bundle", type=Path, help="runtime bundle directory (default: bundled model)")
     p.add_argument("--data", type=Path, help="mocap container .npz to play instead of a model")
     p.add_argument("--sequence", type=int, default=0, help="sequence of --data (default 0)")
@@ -184,6 +184,9 @@ def main(argv: list[str]) -> int:
     if args.seconds <= 0:
         raise RenderError(f"--seconds {args.seconds} must be positive", hint="e.g. --seconds 5")
     size = parse_resolution(args.resolution)
+    from controller.render.video import clip_format
+    clip_format(args.out)  # an unknown extension fails before the folder is made
+    output_file(args.out, what="preview")
     fps, poses, source = _pose_source(args)
     count = render_clip(poses, fps, args.out, size, args.seconds, args.samples,
                         follow=not args.fixed_camera)

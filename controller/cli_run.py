@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import argparse
 
 from controller import config
 from controller.daemon import Daemon
+from vpigeon.cliutil import ArgumentParser
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="vpigeon run", description=(
+    parser = ArgumentParser(prog="vpigeon run", description=(
         "Run the rig daemon: loop, control socket, session log. Without --seconds it runs "
         "until `vpigeon ctl shutdown`, SIGTERM or SIGINT."))
     parser.add_argument("--config", required=True, help="rig TOML file (see docs/example-rig.toml)")

@@ -10,7 +10,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -21,6 +20,7 @@ import threading
 import time
 from pathlib import Path
 
+from vpigeon.cliutil import ArgumentParser
 from vpigeon.errors import DeviceError
 
 FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
@@ -28,8 +28,8 @@ _BINARIES = {"host": ("vpigeon-fw-host", "host", ("cc", "make")),
              "simavr": ("vpigeon-simavr", "simavr", ("cc", "make", "avr-gcc"))}
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vpigeon device", description="The sync-pulse / photodiode device.")
+def _parser() -> ArgumentParser:
+    p = ArgumentParser(prog="vpigeon device", description="The sync-pulse / photodiode device.")
     sub = p.add_subparsers(dest="action", required=True)
     ls = sub.add_parser("list", help="serial ports and USB devices present (VID/PID/serial/port)")
     ls.add_argument("--json", action="store_true")
@@ -48,8 +48,38 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_local_port(url: str) -> None:
+    """Fail at once when a serial URL names a device path that does not exist.
+
+    (The transport itself retries until the connect timeout, which is right for
+    a device being plugged in, but not for a typo.) URLs that find the port by
+    ``serial_number=`` and non-serial schemes pass unchecked.
+
+    Raises
+    ------
+    DeviceError
+        Naming the missing path, with the command that lists the ports.
+    """
+    from urllib.parse import urlsplit
+
+    from firmware_bridge.transports import query_params
+    split = urlsplit(url)
+    if url.startswith("/"):
+        path = url.split("?", 1)[0]
+    elif split.scheme == "serial" and split.path and "serial_number" not in query_params(url):
+        path = split.path
+    else:
+        return
+    if not os.path.exists(path):
+        raise DeviceError(f"sync device {url}: {path} does not exist",
+                          hint="`vpigeon device list` shows the serial ports present; check the cable "
+                               "and the udev rule (/dev/vpigeon-sync)")
+
+
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv[1:])
+    if getattr(args, "url", None) and args.action in ("ping", "info"):
+        check_local_port(args.url)
     if args.action == "list":
         return _cmd_list(args)
     if args.action == "ping":
@@ -221,12 +251,19 @@ def _wait_for_signal(child: subprocess.Popen | None = None) -> None:
             signal.signal(s, h)
 
 
+def _print_pty(path: str) -> None:
+    """The pty path (first line, for scripts), then the rig-config line that uses it."""
+    print(path, flush=True)
+    print(f'sync.url = "serial://{path}"   # for the rig config ([sync] url = ...); '
+          "Ctrl-C or SIGTERM stops the device", flush=True)
+
+
 def _cmd_virtual(args) -> int:
     if args.kind == "sim":
         from firmware_bridge.simserve import PtyDeviceServer
 
         server = PtyDeviceServer(args.url)
-        print(server.path, flush=True)
+        _print_pty(server.path)
         try:
             _wait_for_signal()
         finally:
@@ -238,7 +275,7 @@ def _cmd_virtual(args) -> int:
     if not path:
         raise DeviceError(f"{binary} exited with code {child.wait()} before printing its pty path",
                           hint=f"run {binary} by hand to see its error")
-    print(path, flush=True)
+    _print_pty(path)
     try:
         _wait_for_signal(child)
     finally:

@@ -87,7 +87,7 @@ def output_file(path: str | Path, what: str = "output file") -> Path:
     path = Path(path)
     if path.is_dir():
         raise OutputPathError(f"{what} {path} is a folder, not a file",
-                              hint=f"give a file name inside it, e.g. {path / 'out'}{path.suffix}")
+                              hint="give the path of a file (it may be inside that folder), not the folder")
     _make_dir(path.parent, what, path)
     if path.exists() and not _writable(path):
         raise OutputPathError(f"{what} {path} exists and is not writable",

@@ -8,12 +8,13 @@ preview image. Everything goes to ``demo-out/`` (or ``--out``).
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+
+from vpigeon.cliutil import ArgumentParser
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="vpigeon demo", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="vpigeon demo", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="demo-out", help="output directory (default: demo-out)")
     parser.add_argument("--seconds", type=float, default=20.0, help="session length (default: 20)")
     parser.add_argument("--bundle", default=None, help="runtime bundle (default: controller/default_bundle)")
