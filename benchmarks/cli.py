@@ -85,8 +85,12 @@ class WallProgress:
 
     def _run(self) -> None:
         while not self._stop.wait(1.0):
-            self.bar.n = min(round(time.monotonic() - self._t0), max(0, self.bar.total - 1))
-            self.bar.refresh()
+            self.tick()
+
+    def tick(self) -> None:
+        """Show the elapsed seconds (held below the total until the run ends)."""
+        self.bar.n = min(round(time.monotonic() - self._t0), max(0, self.bar.total - 1))
+        self.bar.refresh()
 
     def __exit__(self, *exc) -> None:
         self._stop.set()

@@ -36,7 +36,7 @@ _DEVICE_COMMANDS = {
 _RIG_COMMANDS = {
     "run": ("controller.cli_run", "run the rig daemon (loop, control socket, session log)"),
     "ctl": ("controller.cli_ctl", "control a running daemon: status, start, mode, stop, shutdown"),
-    "session": ("controller.cli_session", "summarise or export a session log"),
+    "session": ("controller.cli_session", "session logs: list DIR, summary, report --out DIR, export --csv|--npz|--nwb"),
     "replay": ("controller.cli_replay", "regenerate a session and verify it bit for bit"),
     "preview": ("controller.cli_preview", "render a clip of the pigeon headless (.mp4, .gif, .png)"),
 }
@@ -96,14 +96,31 @@ def _fail(exc: VPigeonError) -> int:
 
 def _closed_stdout() -> int:
     """stdout's reader went away (``vpigeon ctl status | head``): stop quietly, as a pipe tool does."""
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail again
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush does not fail again
+    except (AttributeError, OSError, ValueError):  # stdout without a file descriptor (tests)
+        pass
     return 128 + 13  # the shell's code for SIGPIPE
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script; returns the process exit code."""
-    args = list(sys.argv[1:] if argv is None else argv)
+    """Entry point of the console script; returns the process exit code.
+
+    Configures logging (:mod:`vpigeon.logsetup`), dispatches to the command's
+    module, and turns every :class:`VPigeonError` into ``error:`` / ``hint:``
+    and exit 2, a closed stdout (``| head``) into a quiet exit 141, and an
+    unexpected :class:`OSError` on a named file into ``error:`` (exit 2).
+    """
+    try:
+        code = _main(list(sys.argv[1:] if argv is None else argv))
+        sys.stdout.flush()  # a closed pipe shows up here, inside this handler
+        return code
+    except BrokenPipeError:
+        return _closed_stdout()
+
+
+def _main(args: list[str]) -> int:
     try:
         level_name, args = _split_global(args)
         level = logsetup.parse_level(level_name or "warning")
@@ -138,13 +155,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(name: str, args: list[str]) -> int:
     try:
         module = importlib.import_module(COMMANDS[name][0])
-        code = int(module.main([name, *args[1:]]) or 0)
-        sys.stdout.flush()  # a closed pipe shows up here, inside the handler below
-        return code
+        return int(module.main([name, *args[1:]]) or 0)
     except VPigeonError as exc:
         return _fail(exc)
-    except BrokenPipeError:
-        return _closed_stdout()
+    except BrokenPipeError:  # handled in main()
+        raise
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

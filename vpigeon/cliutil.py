@@ -34,8 +34,8 @@ class ArgumentParser(argparse.ArgumentParser):
     """An :class:`argparse.ArgumentParser` whose errors say ``hint: did you mean X?``.
 
     Covers an unknown subcommand or choice (``invalid choice``) and an unknown
-    option (``unrecognized arguments``), matching against this parser's and
-    its subparsers' option strings. Exit code 2, as argparse.
+    long option (whatever error argparse reports for it), matching against this
+    parser's and its subparsers' option strings. Exit code 2, as argparse.
     """
 
     def _check_value(self, action, value):  # argparse's choice check, plus a suggestion
@@ -48,22 +48,28 @@ class ArgumentParser(argparse.ArgumentParser):
             raise argparse.ArgumentError(action, message)
         return super()._check_value(action, value)
 
+    def parse_known_args(self, args=None, namespace=None):
+        self._raw_args = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(args, namespace)
+
     def error(self, message: str):
-        hint = None
-        if message.startswith("unrecognized arguments:"):
-            words = message.split(":", 1)[1].split()
-            options = sorted(self._all_option_strings())
-            for word in words:
-                if word.startswith("-"):
-                    close = suggest(word.split("=", 1)[0], options)
-                    if close is not None:
-                        hint = f"did you mean {close}? (`{self.prog} --help` lists the options)"
-                        break
+        hint = self._option_hint()
         self.print_usage(sys.stderr)
         text = f"{self.prog}: error: {message}\n"
         if hint is not None and "\nhint:" not in message:
             text += f"hint: {hint}\n"
         self.exit(2, text)
+
+    def _option_hint(self) -> str | None:
+        """``did you mean --x?`` for the first unknown option in the arguments with a close match."""
+        options = self._all_option_strings()
+        for word in getattr(self, "_raw_args", ()):
+            name = word.split("=", 1)[0]
+            if word.startswith("--") and name not in options:
+                close = suggest(name, sorted(options))
+                if close is not None:
+                    return f"did you mean {close}? (`{self.prog} --help` lists the options)"
+        return None
 
     def _all_option_strings(self) -> set[str]:
         found, stack = set(), [self]
