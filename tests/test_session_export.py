@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import logging
 
 import numpy as np
 import pytest
@@ -22,9 +23,32 @@ def session(tmp_path_factory, rig_bundle):
     tmp = tmp_path_factory.mktemp("export")
     cfg_path = write_config(tmp, rig_bundle)
     cfg_path.write_text(cfg_path.read_text().replace("seed = 5", 'seed = 5\nsubject = "P3"\nnotes = "n"'))
-    Daemon(config.load(cfg_path), seconds=1.0, environ={}).run()
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler(logging.DEBUG)
+    handler.emit = records.append
+    root = logging.getLogger()
+    old_level = root.level
+    root.addHandler(handler)
+    root.setLevel(logging.DEBUG)
+    try:
+        Daemon(config.load(cfg_path), seconds=1.0, environ={}).run()
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(old_level)
     (path,) = (tmp / "sessions").glob("*.sqlite")
+    LOGGED[path] = records
     return path
+
+
+LOGGED: dict = {}
+
+
+def test_no_per_frame_logging_even_at_debug(session):
+    records = LOGGED[session]
+    frames = len(read_frames(session)["frame_id"])
+    assert frames >= 100
+    assert 5 < len(records) < 40, [r.getMessage() for r in records]
+    assert not any("frame" in r.getMessage() and r.name.startswith("controller.loop") for r in records)
 
 
 def test_nwb_export_reads_back_with_pynwb(session, tmp_path):
