@@ -40,9 +40,10 @@ from firmware_bridge.codec import FrameError, decode_frame
 from firmware_bridge.host import SyncClient
 from firmware_bridge.simserve import PtyDeviceServer
 from firmware_bridge.transports.sim import SimTransport
+from vpigeon.cliutil import ArgumentParser
 
 def _parser(prog: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     p.add_argument("--pings", type=int, default=500)
     p.add_argument("--pulses", type=int, default=240)
     p.add_argument("--calls", type=int, default=100_000)

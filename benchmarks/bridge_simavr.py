@@ -32,13 +32,14 @@ import serial
 
 from firmware_bridge import messages as m
 from firmware_bridge.codec import FrameDecoder, FrameError, decode_frame
+from vpigeon.cliutil import ArgumentParser
 
 FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
 CYCLES_PER_US = 16
 
 
 def _parser(prog: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     p.add_argument("--pings", type=int, default=200)
     p.add_argument("--pulses", type=int, default=200)
     p.add_argument("--binary", type=Path, default=FW_DIR / "build" / "vpigeon-simavr")

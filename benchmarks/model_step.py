@@ -41,12 +41,13 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from vpigeon.cliutil import ArgumentParser  # noqa: E402
 
 DEFAULT_STEPS = 10_000
 
 
 def _parser(prog: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description="latency of one CRBM generation / fill-in step")
+    p = ArgumentParser(prog=prog, description="latency of one CRBM generation / fill-in step")
     p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="steps per path (default 10000)")
     p.add_argument("--json", help="write all results to this JSON file")
     p.add_argument("--model", help="model directory (vpigeon train --out); default: random paper-size "

@@ -28,6 +28,7 @@ import os
 import time
 
 import numpy as np
+from vpigeon.cliutil import ArgumentParser
 
 PATHS = ("dirty", "full")
 
@@ -90,7 +91,7 @@ def measure(size_px: tuple[int, int], samples: int, path: str, frames: int, warm
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog=argv[0] if argv else "render_speed",
+    p = ArgumentParser(prog=argv[0] if argv else "render_speed",
                                 description="headless render time per frame")
     p.add_argument("--frames", type=int, default=600, help="timed frames per case (600)")
     p.add_argument("--warmup", type=int, default=20, help="untimed frames first (20)")

@@ -17,11 +17,11 @@ The machine may be shared: compare numbers of one run only.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
+from vpigeon.cliutil import ArgumentParser
 
 #: the paper's layer shapes: name -> (visible, hidden, order, unit type)
 PAPER_LAYERS = {"layer1": (24, 600, 12, "gaussian"), "layer2": (600, 600, 12, "binary")}
@@ -81,7 +81,7 @@ def run(frames: int = 3000, dtypes=("float32", "float64"), gemm_n: int = 1024) -
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog=argv[0] if argv else "vpigeon bench train",
+    p = ArgumentParser(prog=argv[0] if argv else "vpigeon bench train",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=3000, help="random training frames (3000)")
     p.add_argument("--dtype", choices=("float32", "float64", "both"), default="both")

@@ -66,19 +66,19 @@ def _run_upto(doc_runs, block):
         doc_runs["dirs"][block.file] = make_workdir(doc_runs["factory"].mktemp(name) / "clone")
     for b in same_file[:same_file.index(block) + 1]:
         if b.name not in doc_runs["results"]:
-            earlier = [x for x in same_file[:same_file.index(b)] if doc_runs["results"][x.name].returncode]
-            if earlier:
-                pytest.fail(f"an earlier block of {b.file} failed: {earlier[0].name}", pytrace=False)
             doc_runs["results"][b.name] = run_block(b, doc_runs["dirs"][b.file])
-    return doc_runs["results"][block.name]
+    failed = [x.name for x in same_file[:same_file.index(block)] if doc_runs["results"][x.name].returncode]
+    return doc_runs["results"][block.name], failed
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("block", _RUNNABLE, ids=lambda b: b.name)
 def test_shell_block_runs_as_written(block, doc_runs):
     require_egl()  # the rig, preview and calibration examples render
-    result = _run_upto(doc_runs, block)
-    assert result.returncode == 0, f"{block.name} failed (exit {result.returncode}):\n{result.stdout[-6000:]}"
+    result, failed_before = _run_upto(doc_runs, block)
+    note = f" (earlier blocks of this file failed too: {', '.join(failed_before)})" if failed_before else ""
+    assert result.returncode == 0, (f"{block.name} failed (exit {result.returncode}){note}:\n"
+                                    f"{result.stdout[-6000:]}")
     assert "Traceback (most recent call last)" not in result.stdout, result.stdout[-6000:]
 
 
