@@ -1,8 +1,8 @@
 """``vpigeon session``: list, summarise, report on and export session logs.
 
-    vpigeon session list DIR... [--json]
+    vpigeon session list DIR... [--day DAY] [--json]
     vpigeon session summary SESSION [--json]
-    vpigeon session report SESSION_OR_DIR... --out DIR [--config rig.toml]
+    vpigeon session report SESSION_OR_DIR... --out DIR [--day DAY] [--config rig.toml]
     vpigeon session export SESSION --csv|--npz|--nwb [--out FILE]
 """
 
@@ -79,6 +79,7 @@ def _parser() -> ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     ls = sub.add_parser("list", help="one line per session of a folder")
     ls.add_argument("paths", nargs="+", type=Path, metavar="DIR", help="session folder(s) or files")
+    ls.add_argument("--day", help="only sessions started on this day: YYYY-MM-DD, today, yesterday")
     ls.add_argument("--json", action="store_true")
     s = sub.add_parser("summary", help="timing stats, drops, sync gaps")
     s.add_argument("session", type=Path)
@@ -87,6 +88,7 @@ def _parser() -> ArgumentParser:
     r.add_argument("sessions", nargs="+", type=Path, metavar="SESSION",
                    help="session files, or folders (all their sessions: the report of a day)")
     r.add_argument("--out", type=Path, required=True, help="output folder (created when missing)")
+    r.add_argument("--day", help="only sessions started on this day: YYYY-MM-DD, today, yesterday")
     r.add_argument("--config", help="rig TOML whose [report] thresholds judge (default: the session's)")
     e = sub.add_parser("export", help="frames to CSV, NPZ or NWB")
     e.add_argument("session", type=Path)
@@ -105,20 +107,24 @@ def _session_file(path: Path) -> Path:
 
 
 def _cmd_list(args) -> int:
-    from controller.session_list import format_rows, list_sessions
-    rows = list_sessions(args.paths)
+    from controller.session_list import format_rows, list_sessions, parse_day
+    rows = list_sessions(args.paths, parse_day(args.day) if args.day else None)
     print(json.dumps(rows, indent=2) if args.json else format_rows(rows))
     return 0
 
 
 def _cmd_report(args) -> int:
     from controller import config
-    from controller.session_list import session_files
+    from controller.session_list import parse_day, session_files, started_on
     from controller.session_report import report_session, write_index
     override = config.load(args.config).report if args.config else None
     files = session_files(args.sessions)
+    if args.day:
+        day = parse_day(args.day)
+        files = [f for f in files if started_on(f, day)]
     if not files:
-        raise SessionError(f"no session files in {', '.join(map(str, args.sessions))}",
+        raise SessionError(f"no session files in {', '.join(map(str, args.sessions))}"
+                           + (f" started on {args.day}" if args.day else ""),
                            hint="give .sqlite session files or the folder that holds them")
     out = output_dir(args.out)
     rows = []

@@ -35,6 +35,36 @@ def session_files(paths) -> list[Path]:
     return out
 
 
+def parse_day(text: str) -> datetime.date:
+    """``YYYY-MM-DD``, ``today`` or ``yesterday`` (local time) -> a date; SessionError otherwise."""
+    today = datetime.date.today()
+    named = {"today": today, "yesterday": today - datetime.timedelta(days=1)}
+    if text in named:
+        return named[text]
+    try:
+        return datetime.date.fromisoformat(text)
+    except ValueError:
+        raise SessionError(f"--day {text!r} is not a date",
+                           hint="write --day 2025-03-14, --day today or --day yesterday") from None
+
+
+def started_on(path: Path, day: datetime.date) -> bool:
+    """True when the session at ``path`` started on ``day`` (local time); False if unreadable."""
+    try:
+        db = connect_ro(path)
+    except SessionError:
+        return False
+    try:
+        row = db.execute("SELECT value FROM meta WHERE key = 'started_utc'").fetchone()
+    finally:
+        db.close()
+    try:
+        start = datetime.datetime.fromisoformat(json.loads(row[0])) if row else None
+    except (ValueError, TypeError):
+        return False
+    return start is not None and start.astimezone().date() == day
+
+
 def session_row(path: Path) -> dict:
     """The list's facts of one session (``error`` set when it cannot be read)."""
     try:
@@ -57,9 +87,12 @@ def session_row(path: Path) -> dict:
             "late": int(late), "end": session_end(events, meta)}
 
 
-def list_sessions(paths) -> list[dict]:
-    """Rows of every session under ``paths``, oldest first (unreadable ones last)."""
-    rows = [session_row(p) for p in session_files(paths)]
+def list_sessions(paths, day: datetime.date | None = None) -> list[dict]:
+    """Rows of every session under ``paths`` (started on ``day``, if given), oldest first."""
+    files = session_files(paths)
+    if day is not None:
+        files = [f for f in files if started_on(f, day)]
+    rows = [session_row(p) for p in files]
     return sorted(rows, key=lambda r: (r.get("start") is None, r.get("start") or "", r["path"]))
 
 

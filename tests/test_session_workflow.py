@@ -9,6 +9,7 @@ session, the trial copy (replay after the trial moved or changed), `session list
 
 from __future__ import annotations
 
+import datetime
 import hashlib
 import json
 import re
@@ -146,6 +147,11 @@ def test_session_list_one_line_per_session(day, capsys):
     assert "P17" in lines[1] and "generate,playback" in lines[1] and day["session"].name in lines[1]
     assert session_main(["session", "list", "--json", str(day["session"])]) == 0
     assert json.loads(capsys.readouterr().out)[0]["end"] == "stop"
+    started = datetime.datetime.fromisoformat(read_meta(day["session"])["started_utc"]).astimezone().date()
+    assert len(list_sessions([day["session"].parent], started)) == 1
+    assert list_sessions([day["session"].parent], datetime.date(2000, 1, 1)) == []
+    assert cli_main(["session", "list", str(day["session"].parent), "--day", "soon"]) == 2
+    assert "--day 'soon' is not a date" in capsys.readouterr().err
 
 
 def test_session_report_page_with_plots_provenance_and_verdict(day, tmp_path, capsys):
