@@ -29,6 +29,7 @@ from controller.realtime import enter_realtime, leave_realtime
 from controller.sdnotify import SdNotifier
 from controller.session_factory import SessionFactory
 from controller.session_read import summarize, verdict_line
+from controller.startup_report import report_startup
 from vpigeon.errors import VPigeonError
 
 logger = logging.getLogger(__name__)
@@ -45,6 +46,7 @@ class Rig:
     device: object
     factory: SessionFactory
     loop: RigLoop
+    calibration: dict  # JSON-ready calibration record (empty without a calibration file)
 
 
 def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_model=None) -> Rig:
@@ -75,7 +77,7 @@ def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_mode
     if content is not None and getattr(content, "engine_factory", True) is None:
         content.engine_factory = factory.engine  # inline content: engines built here
     loop = RigLoop(clock, target, device, factory, factory.resolve_mode, notifier)
-    return Rig(clock, model, content, target, device, factory, loop)
+    return Rig(clock, model, content, target, device, factory, loop, calibration)
 
 
 #: warn while more than this fraction of the frames of the last window were dropped
@@ -139,6 +141,8 @@ class Daemon:
             raise VPigeonError(f"cannot open the control socket {cfg.control.socket} ({exc})",
                                hint="set control.socket in the rig config to a writable path "
                                     "shorter than 108 bytes") from None
+        self.factory.extra_meta["rig"] = report_startup(cfg, rig.model, rig.target, rig.device,
+                                                        rig.calibration)
 
     def run(self) -> int:
         """Run until shutdown; returns the exit code (0 on a clean stop)."""
