@@ -105,8 +105,9 @@ def planned_rig_seconds(args: list[str]) -> float:
     """Wall time the rig benchmark plans: every loop variant's session plus the naive run (s)."""
     from benchmarks import rig_bench
     parsed, _ = rig_bench._parser("vpigeon bench").parse_known_args(args)
-    naive = min(parsed.seconds, 60.0) if parsed.naive_seconds is None else parsed.naive_seconds
-    return len(rig_bench._variants(parsed)) * parsed.seconds + max(0.0, naive)
+    total = sum(parsed.serial_seconds if name == "serial" and parsed.serial_seconds else parsed.seconds
+                for name, _ in rig_bench._variants(parsed))
+    return total + max(0.0, parsed.naive_seconds)
 
 
 def main(argv: list[str]) -> int:

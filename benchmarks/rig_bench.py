@@ -27,8 +27,6 @@ import tempfile
 import time
 from pathlib import Path
 
-from tqdm import tqdm
-
 from benchmarks import report
 from benchmarks.devices import DEVICE_KINDS, device_url
 from benchmarks.load import CpuBurners, fifo_permitted
@@ -151,7 +149,7 @@ def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
     variants = _variants(args)
     with CpuBurners(args.load), device_url(args.device) as url:
         info["sync_url"] = url
-        for name, ahead in tqdm(variants, desc="bench variants", unit="variant", disable=None):
+        for name, ahead in variants:
             seconds = args.serial_seconds if name == "serial" and args.serial_seconds else args.seconds
             spec = RunSpec(seconds, size, args.mode, trial, url, prio, ahead, samples=args.samples,
                            trace_memory=args.tracemalloc, content=args.content)

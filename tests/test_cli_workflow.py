@@ -172,5 +172,6 @@ def test_bench_wall_progress_bar_counts_to_the_planned_total():
         progress.tick()
     text = out.getvalue()
     assert "bench rig" in text and "3/3 s" in text and "2/3 s" in text
-    assert planned_rig_seconds(["--seconds", "10", "--naive-seconds", "0"]) == 10
-    assert planned_rig_seconds(["--seconds", "10", "--load", "1"]) == 10 + 10 + 10  # ours, ours_fifo, naive
+    assert planned_rig_seconds(["--seconds", "10", "--naive-seconds", "0"]) == 10 + 10  # ours, serial
+    assert planned_rig_seconds(["--seconds", "10", "--serial-seconds", "2", "--naive-seconds", "5"]) == 17
+    assert planned_rig_seconds(["--seconds", "10", "--variants", "ours"]) == 10
