@@ -15,12 +15,25 @@ For each target it reports, in µs:
 - ``ping_rtt``: PING written -> PONG decoded on the host (h3 - h0, device
   turnaround included), ``--pings`` exchanges 2 ms apart;
 - ``pulse_ack``: ``send_pulse`` -> its ACK decoded by the reader thread
-  (enqueue, writer thread, link, device, link, reader), ``--pulses`` pulses
-  at 120 Hz.
+  (write, link, device, link, reader), ``--pulses`` pulses at 120 Hz.
+
+``pulse_to_edge`` (the frame-locked pulse, issue 13 item 4): the C
+firmware's host build on a pty with ``--monotonic-clock`` (its device clock
+*is* CLOCK_MONOTONIC, so its own edge log reads as host time, exactly), a
+``SCHED_FIFO`` thread (``--fifo``) that at each 120 Hz deadline takes a
+"present" timestamp and calls ``send_pulse`` at once, as the rig loop will;
+``--edge-frames`` frames. Reported in µs (``median_us``, ``p99_us``,
+``p99_9_us``, ``max_us``): leading edge (edge log) minus the present
+timestamp; ``pulse_to_edge_ack``: the same edge from its ACK mapped by the
+clock sync; ``send_pulse_call``: how long the call took in the loop thread;
+``statuses``: each immediate outcome. ``--load N`` runs N ``yes > /dev/null``
+burners meanwhile, ``--sync-fifo`` / ``--device-fifo`` give the reader
+thread / the host-build process SCHED_FIFO priorities (0 = SCHED_OTHER). The
+load average is reported with the figures.
 
 and, once, the CPU time of ``send_pulse`` in the calling (loop) thread, from
 ``time.thread_time_ns`` over ``--calls`` calls: with a connected device
-(writer draining) and with no device (every call drops the oldest entry).
+and with no device (every call returns ``NO_DEVICE``).
 The machine is shared: compare figures within one run.
 """
 
@@ -28,8 +41,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import subprocess
+import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -38,14 +55,24 @@ import numpy as np
 from firmware_bridge import messages as m
 from firmware_bridge.codec import FrameError, decode_frame
 from firmware_bridge.host import SyncClient
+from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.simserve import PtyDeviceServer
 from firmware_bridge.transports.sim import SimTransport
+
+FRAME_PERIOD_NS = 1_000_000_000 // 120
+
 
 def _parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     p.add_argument("--pings", type=int, default=500)
     p.add_argument("--pulses", type=int, default=240)
     p.add_argument("--calls", type=int, default=100_000)
+    p.add_argument("--edge-frames", type=int, default=2400, help="frames of the pulse -> edge run (0: skip it)")
+    p.add_argument("--load", type=int, default=0, help="`yes > /dev/null` burners during the pulse -> edge run")
+    p.add_argument("--fifo", type=int, default=50, help="SCHED_FIFO priority of the pulsing thread (0: none)")
+    p.add_argument("--sync-fifo", type=int, default=0, help="SCHED_FIFO priority of the reader thread (0: none)")
+    p.add_argument("--device-fifo", type=int, default=0, help="SCHED_FIFO priority of the host build (0: none)")
+    p.add_argument("--switch-interval-s", type=float, default=0.0005, help="sys.setswitchinterval while pulsing")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     return p
 
@@ -60,7 +87,7 @@ def _stats_us(values_ns: list[int]) -> dict:
 
 def measure_link(url_or_transport, pings: int, pulses: int) -> dict:
     """Round trips over one connected device."""
-    with SyncClient(url_or_transport, ping_interval_s=3600, stale_ms=0) as client:
+    with SyncClient(url_or_transport, ping_interval_s=3600) as client:
         samples = client.ping(pings, interval_s=0.002)
         rtt_ns = [s.h3_ns - s.h0_ns for s in samples]
         sent_ns = {}
@@ -69,7 +96,7 @@ def measure_link(url_or_transport, pings: int, pulses: int) -> dict:
             client.send_pulse(i)
             time.sleep(1 / 120)
         deadline = time.monotonic() + 2
-        while client.acks.acked < pulses and time.monotonic() < deadline:
+        while client.counters()["acked"] < pulses and time.monotonic() < deadline:
             time.sleep(0.01)
         acks = client.drain_acks()
     return {"ping_rtt_us": _stats_us(rtt_ns),
@@ -78,18 +105,27 @@ def measure_link(url_or_transport, pings: int, pulses: int) -> dict:
 
 
 def send_pulse_cpu_ns(calls: int, connected: bool) -> float:
-    """Mean thread CPU ns per ``send_pulse`` call in this thread."""
-    tr = SimTransport("sim://?reconnect_ms=3600000")
+    """Mean thread CPU ns per ``send_pulse`` call in this thread (connected: every call SENT)."""
+    tr = SimTransport("sim://?reconnect_ms=3600000&rx_queue_frames=128")
     if not connected:
         tr.unplug()
-    client = SyncClient(tr, stale_ms=0).open(wait=connected)
+    client = SyncClient(tr, ping_interval_s=3600).open(wait=connected)
+    want = PulseStatus.SENT if connected else PulseStatus.NO_DEVICE
     try:
-        for i in range(1000):  # warm up
-            client.send_pulse(i)
-        t0 = time.thread_time_ns()
-        for i in range(calls):
-            client.send_pulse(i)
-        return (time.thread_time_ns() - t0) / calls
+        cpu_ns, done = 0, 0
+        while done < calls + 1000:  # the first 1000: warm-up
+            batch = min(100, calls + 1000 - done)
+            t0 = time.thread_time_ns()
+            for i in range(done, done + batch):
+                client.send_pulse(i)
+            if done >= 1000:
+                cpu_ns += time.thread_time_ns() - t0
+            done += batch
+            deadline = time.monotonic() + 5
+            while connected and client.counters()["pending_acks"] and time.monotonic() < deadline:
+                time.sleep(0.001)  # the device answers the batch (not timed)
+        assert client.counters()["pulses_" + want.name.lower()] == calls + 1000, client.counters()
+        return cpu_ns / calls
     finally:
         client.close()
 
@@ -176,7 +212,7 @@ def run(pings: int, pulses: int, calls: int) -> dict:
         out["targets"]["sim-pty"] = {"url": server.path, **measure_link(server.path, pings, pulses)}
     out["targets"]["sim"] = {"url": "sim://", **measure_link("sim://", pings, pulses)}
     out["send_pulse_cpu_ns"] = {"connected": send_pulse_cpu_ns(calls, True),
-                                "no_device_dropping": send_pulse_cpu_ns(calls, False), "calls": calls}
+                                "no_device": send_pulse_cpu_ns(calls, False), "calls": calls}
     return out
 
 
@@ -198,12 +234,152 @@ def _print_table(res: dict) -> None:
                       f"{s['max']:9.1f}   (simulated time, AVR UART in -> out)")
     c = res["send_pulse_cpu_ns"]
     print(f"send_pulse CPU per call (thread_time, {c['calls']} calls): connected {c['connected'] / 1e3:.2f} us, "
-          f"no device (drop-oldest) {c['no_device_dropping'] / 1e3:.2f} us")
+          f"no device {c['no_device'] / 1e3:.2f} us")
+    _print_edges(res)
+
+
+def _pct_us(values_ns) -> dict:
+    """``median_us``, ``p99_us``, ``p99_9_us``, ``max_us`` (and ``n``) of ns values."""
+    a = np.asarray(values_ns, dtype=np.float64) / 1e3
+    if a.size == 0:
+        return {"n": 0}
+    q = np.percentile(a, [50, 99, 99.9])
+    return {"n": int(a.size), "median_us": float(q[0]), "p99_us": float(q[1]), "p99_9_us": float(q[2]),
+            "max_us": float(a.max()), "min_us": float(a.min())}
+
+
+def _set_fifo(tid: int, priority: int) -> None:
+    if priority:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+
+
+def _pulse_thread(client, n: int, priority: int, out: dict) -> None:
+    """The rig loop's part: at each 120 Hz deadline a 'present' timestamp, then ``send_pulse`` at once."""
+    try:
+        _set_fifo(0, priority)
+    except OSError as exc:
+        out["fifo_error"] = str(exc)
+    present, ret, status = [0] * n, [0] * n, [0] * n
+    start = time.monotonic_ns() + 50_000_000
+    for k in range(n):
+        dt = start + k * FRAME_PERIOD_NS - time.monotonic_ns()
+        if dt > 0:
+            time.sleep(dt / 1e9)
+        t0 = time.monotonic_ns()
+        status[k] = client.send_pulse(k)
+        ret[k] = time.monotonic_ns()
+        present[k] = t0
+    out.update(present=present, ret=ret, status=status)
+
+
+def _edge_host_ns(edge_us32: int, near_ns: int) -> int:
+    """Host ns of a 32-bit CLOCK_MONOTONIC µs edge time, unwrapped near ``near_ns``."""
+    near_us = near_ns // 1000
+    d = ((edge_us32 - near_us + (1 << 31)) % (1 << 32)) - (1 << 31)
+    return (near_us + d) * 1000
+
+
+def pulse_to_edge(frames: int, load: int, fifo: int, sync_fifo: int, device_fifo: int,
+                  switch_interval_s: float) -> dict:
+    """Frame-locked pulses against the C host build's own edge log (module docstring)."""
+    from firmware_bridge.cli_device import firmware_binary
+    from vpigeon.errors import DeviceError
+
+    try:
+        binary = firmware_binary("host")
+    except DeviceError as exc:
+        return {"pulse_to_edge": {"skipped": str(exc)}}
+    burners = [subprocess.Popen(["yes"], stdout=subprocess.DEVNULL) for _ in range(load)]
+    old_switch = sys.getswitchinterval()
+    with tempfile.TemporaryDirectory() as tmp:
+        edges_path = Path(tmp) / "edges.csv"
+        cmd = [str(binary), "--monotonic-clock", "--edges", str(edges_path)]
+        if device_fifo:
+            cmd = ["chrt", "-f", str(device_fifo), *cmd]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        try:
+            time.sleep(0.5)  # the burners spin up
+            load_before = os.getloadavg()
+            client = SyncClient(proc.stdout.readline().strip()).open()
+            _set_fifo(client.link.reader_native_id, sync_fifo)
+            sys.setswitchinterval(switch_interval_s)
+            out: dict = {}
+            cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+            thread = threading.Thread(target=_pulse_thread, args=(client, frames, fifo, out), name="bench-loop")
+            acks, missing = {}, []
+            thread.start()
+            while thread.is_alive():  # drain like the log writer does
+                thread.join(0.5)
+                acks.update((a.frame_id, a) for a in client.drain_acks())
+                missing += client.drain_missing()
+            cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+            sys.setswitchinterval(old_switch)
+            load_after = os.getloadavg()
+            deadline = time.monotonic() + 3
+            while client.counters()["pending_acks"] and time.monotonic() < deadline:
+                time.sleep(0.01)
+            acks.update((a.frame_id, a) for a in client.drain_acks())
+            missing += client.drain_missing()
+            counters = client.counters()
+            client.close()
+        finally:
+            sys.setswitchinterval(old_switch)
+            proc.terminate()
+            proc.wait(5)
+            for b in burners:
+                b.terminate()
+                b.wait(5)
+        rows = [line.split(",") for line in edges_path.read_text().split()]
+    rising = {int(t) for t, level in rows if level == "1"}
+    present, ret, status = out["present"], out["ret"], out["status"]
+    edge, edge_ack, unmatched = [], [], 0
+    for k, a in acks.items():
+        if a.device_us % (1 << 32) not in rising:
+            unmatched += 1
+            continue
+        edge.append(_edge_host_ns(a.device_us % (1 << 32), present[k]) - present[k])
+        if a.host_ns >= 0:
+            edge_ack.append(a.host_ns - present[k])
+    sent = sum(1 for st in status if st is PulseStatus.SENT)
+    wall_s = (present[-1] - present[0]) / 1e9
+    return {
+        "pulse_to_edge": {**_pct_us(edge), "source": "host build edge log (CLOCK_MONOTONIC)"},
+        "pulse_to_edge_ack": {**_pct_us(edge_ack), "source": "ACK device time mapped by the clock sync"},
+        "send_pulse_call": _pct_us([r - p for p, r in zip(present, ret)]),
+        "pulse_edge_run": {
+            "frames": frames, "sent": sent, "acked": len(acks), "missing": len(missing),
+            "rising_edges": len(rising), "acks_without_edge": unmatched,
+            "statuses": {PulseStatus(v).name.lower(): status.count(v) for v in sorted(set(status))},
+            "contended": counters["pulses_contended"], "load_burners": load, "fifo": fifo,
+            "sync_fifo": sync_fifo, "device_fifo": device_fifo, "switch_interval_s": switch_interval_s,
+            "fifo_error": out.get("fifo_error"), "loadavg_before": load_before, "loadavg_after": load_after,
+            "wall_s": wall_s, "process_cpu_s": (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime),
+            "cpus": os.cpu_count()},
+    }
+
+
+def _print_edges(res: dict) -> None:
+    if "pulse_to_edge" not in res:
+        return
+    if "skipped" in res["pulse_to_edge"]:
+        print(f"pulse_to_edge skipped: {res['pulse_to_edge']['skipped']}")
+        return
+    run_ = res["pulse_edge_run"]
+    print(f"pulse -> edge, fw-host-pty at 120 Hz, {run_['frames']} frames, load {run_['load_burners']} burners, "
+          f"loadavg {run_['loadavg_before'][0]:.2f} -> {run_['loadavg_after'][0]:.2f}, statuses {run_['statuses']}")
+    for key in ("pulse_to_edge", "pulse_to_edge_ack", "send_pulse_call"):
+        s = res[key]
+        if s.get("n"):
+            print(f"  {key:18s} n {s['n']:6d}  median {s['median_us']:8.1f}  p99 {s['p99_us']:8.1f}  "
+                  f"p99.9 {s['p99_9_us']:8.1f}  max {s['max_us']:8.1f} us")
 
 
 def main(argv: list[str]) -> int:
     args = _parser(argv[0] if argv else "bridge_pty").parse_args(argv[1:])
     res = run(args.pings, args.pulses, args.calls)
+    if args.edge_frames:
+        res.update(pulse_to_edge(args.edge_frames, args.load, args.fifo, args.sync_fifo, args.device_fifo,
+                                 args.switch_interval_s))
     print(json.dumps(res, indent=2)) if args.json else _print_table(res)
     return 0
 

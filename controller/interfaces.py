@@ -68,8 +68,16 @@ class RenderTarget(Protocol):
 class SyncDevice(Protocol):
     """The sync-pulse device; ``firmware_bridge.host.SyncClient`` implements it."""
 
-    def send_pulse(self, frame_id: int) -> None:
-        """Non-blocking enqueue; never raises on I/O."""
+    def send_pulse(self, frame_id: int) -> int:
+        """Write the PULSE of ``frame_id`` now, from the calling (loop) thread, right after present.
+
+        One non-blocking write; never blocks, never raises on I/O, never queues:
+        a pulse that cannot go out now is not sent later. Returns a
+        ``firmware_bridge.pulses.PulseStatus`` (an ``IntEnum``, stored as uint8 in
+        the frame row): ``SENT`` or why not (``NO_DEVICE``, ``DISCONNECTED``,
+        ``WOULD_BLOCK``, ``CONTENDED``, ``QUEUE_FULL``, ``CLOSED``). What later
+        happened to a SENT pulse comes from ``drain_acks`` / ``drain_missing``.
+        """
         ...
 
     def close(self) -> None:

@@ -65,6 +65,27 @@ def encode_frame(payload: bytes) -> bytes:
     return cobs.encode(body) + b"\x00"
 
 
+def cobs_encode_into(src, dst: bytearray, offset: int = 0) -> int:
+    """COBS-encode ``src`` (fewer than 254 bytes) into ``dst`` at ``offset``, delimiter included.
+
+    Returns the number of bytes written (``len(src) + 2``). The allocation-free
+    twin of ``cobs.encode(src) + b"\\x00"`` for the real-time path
+    (:class:`firmware_bridge.messages.PulseEncoder`).
+    """
+    code_at, out, code = offset, offset + 1, 1
+    for b in src:
+        if b:
+            dst[out] = b
+            out += 1
+            code += 1
+        else:
+            dst[code_at] = code
+            code_at, out, code = out, out + 1, 1
+    dst[code_at] = code
+    dst[out] = 0
+    return out + 1 - offset
+
+
 def decode_frame(encoded: bytes) -> bytes:
     """Decode one frame's encoded bytes (delimiter excluded) to its payload.
 

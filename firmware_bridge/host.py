@@ -1,33 +1,37 @@
 """``SyncClient``: the host side of the sync device (implements ``SyncDevice``).
 
-The 120 Hz loop calls :meth:`SyncClient.send_pulse`, a non-blocking enqueue
-into a fixed ring (full -> the oldest request is dropped and recorded). A
-writer thread sends PULSEs and the periodic PINGs; a reader thread owns the
-link: it connects (HELLO/INFO with a version check, CONFIG/CONFIG_ACK, a burst
-of PINGs), decodes every reply, and after a disconnect reopens the transport
-until the device is back (found again by the identity in its URL). Pulses
-that never got an ACK are recorded with their frame ids
-(:meth:`drain_missing`); every fault has a counter (:meth:`counters`).
+The 120 Hz loop thread calls :meth:`SyncClient.send_pulse` right after each
+present: the PULSE is encoded into a preallocated buffer and written to the
+port *now*, by that thread, with one non-blocking write; a pulse that cannot
+go out now is not sent (never queued, so never late) and the returned
+:class:`~firmware_bridge.pulses.PulseStatus` says why. The
+:class:`~firmware_bridge.hostlink.Link` owns the port and its reader thread
+(handshake, replies, reconnects, PINGs) and reports to this client through
+the :class:`~firmware_bridge.hostlink.LinkListener` callbacks; pulses that
+went out but got no ACK are reported per frame by :meth:`drain_missing`,
+every fault has a counter (:meth:`counters`).
 
 Records handed out (``drain_acks``/``drain_photodiode``) carry the device
 time unwrapped to 64-bit µs and the host monotonic ns it maps to (clock sync
-at the time of draining; -1 before the first PONG).
+at the time of draining; -1 before the first PONG). Every queue is bounded
+(a log writer drains them every second or so); overflows are counted.
 """
 
 from __future__ import annotations
 
-import threading
 import time
 from collections import deque
 from typing import NamedTuple
 
 from firmware_bridge import messages as m
 from firmware_bridge.clocksync import ClockSync
-from firmware_bridge.hostlink import LinkCounters, LinkReader
-from firmware_bridge.pulses import (BUSY, CLOSED, DISCONNECTED, QUEUE_OVERFLOW, REJECTED, STALE, AckTracker, Doorbell,
-                                    MissingPulse, PulseRing)
+from firmware_bridge.hostlink import Link
+from firmware_bridge.pulses import IMMEDIATE, LATER, MissingPulse, PulseStatus
 from firmware_bridge.transports import DisconnectedError, Transport, open_transport
 from vpigeon.errors import DeviceError
+
+#: records held for the drains (2048 ACKs: 17 s at 120 Hz)
+ACK_QUEUE, PHOTODIODE_QUEUE, EVENT_QUEUE = 2048, 2048, 256
 
 
 class AckRecord(NamedTuple):
@@ -49,6 +53,12 @@ class _MonotonicClock:
         return time.monotonic_ns()
 
 
+def _bounded_append(q: deque, item, overflow: list, key: int) -> None:
+    if len(q) == q.maxlen:
+        overflow[key] += 1
+    q.append(item)
+
+
 class SyncClient:
     """Talks to one sync device.
 
@@ -59,50 +69,54 @@ class SyncClient:
     config : messages.Config
         Sent on every (re)connect.
     clock : Clock, optional
-        Host monotonic clock (``now_ns()``) used for enqueue times.
-    queue_size : int
-        Pulse requests buffered for the writer (drop-oldest beyond).
-    stale_ms : float
-        A queued request older than this is not sent (its frame is long gone); 0 = always send.
+        Host monotonic clock (``now_ns()``).
     ping_interval_s : float
         Clock-sync PING period after the connect burst.
+    ack_timeout_ms : float
+        A pulse without ACK after this long is ``NO_ACK``.
+    connect_timeout_s : float
+        How long one connect attempt waits for INFO.
     """
 
-    def __init__(self, url_or_transport, config: m.Config | None = None, clock=None, queue_size: int = 64,
-                 stale_ms: float = 100.0, ping_interval_s: float = 1.0, ack_timeout_ms: float = 500.0,
-                 connect_timeout_s: float = 3.0, **transport_kwargs):
+    def __init__(self, url_or_transport, config: m.Config | None = None, clock=None, ping_interval_s: float = 1.0,
+                 ack_timeout_ms: float = 500.0, connect_timeout_s: float = 3.0, **transport_kwargs):
         t = url_or_transport
-        self.transport: Transport = open_transport(t, **transport_kwargs) if isinstance(t, str) else t
+        transport: Transport = open_transport(t, **transport_kwargs) if isinstance(t, str) else t
         self.config = config or m.Config()
         self.clock = clock or _MonotonicClock()
-        self.clock_sync = ClockSync()
-        self.acks = AckTracker(int(ack_timeout_ms * 1e6))
-        self._ring = PulseRing(queue_size)
-        self._stale_ns = int(stale_ms * 1e6)
-        self._ping_interval_ns = int(ping_interval_s * 1e9)
-        self._ack_q: deque[tuple[int, int, int]] = deque(maxlen=100_000)
-        self._pd_q: deque[tuple[int, int, int]] = deque(maxlen=100_000)
-        self._events: deque[m.Message] = deque(maxlen=10_000)
-        self._wake = Doorbell()
-        self._stop = threading.Event()  # all threads
-        self._writer_stop = threading.Event()  # the writer only (set first on close)
-        self.link = LinkReader(self, connect_timeout_s)
-        self.enqueued = 0
-        self._writer: threading.Thread | None = None
+        self.link = Link(transport, self, self.config, self.clock, ping_interval_s, ack_timeout_ms,
+                         connect_timeout_s)
+        self._ack_q: deque[tuple[int, int, int]] = deque(maxlen=ACK_QUEUE)
+        self._pd_q: deque[tuple[int, int, int]] = deque(maxlen=PHOTODIODE_QUEUE)
+        self._events: deque[m.Message] = deque(maxlen=EVENT_QUEUE)
+        self._overflow = [0, 0, 0]  # acks, photodiode, events dropped from full queues
+        self._pulse_counts = [0] * len(PulseStatus)  # immediate outcomes (loop thread only)
+        self._started = self._closed = False
+
+    @property
+    def transport(self) -> Transport:
+        return self.link.transport
+
+    @property
+    def clock_sync(self) -> ClockSync:
+        return self.link.clock_sync
 
     # --- lifecycle -------------------------------------------------------
     def open(self, wait: bool = True, timeout_s: float = 5.0) -> "SyncClient":
-        """Start the threads; with ``wait``, block until the device is connected.
+        """Start the reader thread; with ``wait``, block until the device is connected.
+
+        With ``wait=False`` it returns at once and never fails: until the
+        device appears, ``send_pulse`` returns ``NO_DEVICE``.
 
         Raises
         ------
         DeviceError
             When ``wait`` and no device answered within ``timeout_s`` (the client is closed).
         """
-        self.link.start()
-        self._writer = threading.Thread(target=self._run_writer, name="vpigeon-sync-writer", daemon=True)
-        self._writer.start()
-        if wait and not self.link.up.wait(timeout_s):
+        if not self._started:
+            self._started = True
+            self.link.start()
+        if wait and not self.link.connected.wait(timeout_s):
             err = self.link.last_error
             self.close()
             hint = None if err is None or isinstance(err, DisconnectedError) else getattr(err, "hint", None)
@@ -119,31 +133,17 @@ class SyncClient:
     def close(self) -> None:
         """Stop sending pulses, send STOP (outputs to their idle level), wait up to 0.5 s for STOPPED.
 
-        Requests still queued are recorded as missing (``closed``). Idempotent, never raises on I/O;
+        Pulses still unacknowledged are recorded as ``CLOSED``. Idempotent, never raises on I/O;
         a device that misses the STOP goes safe by itself after its ``host_timeout_ms``.
         """
-        if self._stop.is_set():
+        if self._closed:
             return
-        self._writer_stop.set()
-        self._wake.ring()
-        if self._writer is not None:
-            self._writer.join(2.0)
-        for frame_id in self._ring.pop_all():
-            self.acks.record_missing(frame_id, CLOSED)
-        if self.link.up.is_set():
-            try:
-                self.link.send(m.Stop())
-                self.link.stopped.wait(0.5)
-            except DisconnectedError:
-                pass
-        self._stop.set()
-        self.link.join()
-        self.transport.close()
-        self.acks.sweep(2**62)  # whatever is still unacknowledged now never will be
+        self._closed = True
+        self.link.close()
 
     @property
     def connected(self) -> bool:
-        return self.link.up.is_set()
+        return self.link.connected.is_set()
 
     @property
     def info(self) -> m.Info | None:
@@ -155,29 +155,32 @@ class SyncClient:
 
         Not for the real-time path (it waits for each PONG); used by ``vpigeon device ping``.
         """
-        out = []
+        out, c = [], self.link.counters
         for _ in range(count):
-            before = self.link.counters.pongs
+            before = c.pongs
             try:
                 self.link.send_ping()
             except DisconnectedError:
                 break
             deadline = time.monotonic() + timeout_s
-            while self.link.counters.pongs == before and time.monotonic() < deadline:
+            while c.pongs == before and time.monotonic() < deadline:
                 time.sleep(0.0005)
-            if self.link.counters.pongs != before:
+            if c.pongs != before:
                 out.append(self.link.ping_samples[-1])
             time.sleep(interval_s)
         return out
 
     # --- the real-time path ----------------------------------------------
-    def send_pulse(self, frame_id: int) -> None:
-        """Queue a PULSE for ``frame_id``; never blocks, never raises on I/O."""
-        dropped = self._ring.push(frame_id, self.clock.now_ns())
-        self.enqueued += 1
-        if dropped >= 0:
-            self.acks.record_missing(dropped, QUEUE_OVERFLOW)
-        self._wake.ring()
+    def send_pulse(self, frame_id: int) -> PulseStatus:
+        """Write the PULSE of ``frame_id`` now, from this thread; never blocks, never raises on I/O.
+
+        Returns ``SENT`` or why it was not sent (``NO_DEVICE``, ``DISCONNECTED``,
+        ``WOULD_BLOCK``, ``CONTENDED``, ``QUEUE_FULL``, ``CLOSED``); a pulse not
+        sent now is never sent later.
+        """
+        status = self.link.write_pulse(frame_id)
+        self._pulse_counts[status] += 1
+        return status
 
     def on_present(self, patch_on: bool, host_ns: int) -> None:
         """Display seam: the frame just presented had the photodiode patch on/off.
@@ -185,110 +188,73 @@ class SyncClient:
         Forwarded to a simulated device (``sim://``), whose photodiode then
         sees the edge; a real device sees the real screen, so this is a no-op.
         """
-        hook = getattr(self.transport, "on_present", None)
+        hook = getattr(self.link.transport, "on_present", None)
         if hook is not None:
             hook(patch_on, host_ns)
 
-    # --- writer thread ---------------------------------------------------
-    def _run_writer(self) -> None:
-        next_ping = 0
-        while not self._writer_stop.is_set():
-            if not self.link.up.wait(0.05):
-                self._discard_stale()
-                continue
-            now = self.clock.now_ns()
-            if now >= next_ping:
-                next_ping = now + self._ping_interval_ns
-                self._guarded(self.link.send_ping)
-            item = self._ring.pop()
-            if item is None:
-                self._wake.wait(min(0.1, max(next_ping - now, 0) / 1e9))
-                continue
-            frame_id, t_enq = item
-            if self._stale_ns and now - t_enq > self._stale_ns:
-                self.acks.record_missing(frame_id, STALE)
-                continue
-            self._guarded(self._send_pulse_now, frame_id)
+    # --- LinkListener (called by the link's reader thread) ---------------
+    def on_ack(self, frame_id: int, device_us: int, rx_ns: int) -> None:
+        _bounded_append(self._ack_q, (frame_id, device_us, rx_ns), self._overflow, 0)
 
-    def _send_pulse_now(self, frame_id: int) -> None:
-        self.link.send(m.Pulse(frame_id & 0xFFFFFFFF, 0), pulse_frame_id=frame_id)
+    def on_photodiode(self, edge: int, device_us: int, count: int) -> None:
+        _bounded_append(self._pd_q, (edge, device_us, count), self._overflow, 1)
 
-    def _guarded(self, fn, *args) -> None:
-        gen = self.link.generation
-        try:
-            fn(*args)
-        except DisconnectedError as exc:
-            self.link.lost(gen, exc)
-
-    def _discard_stale(self) -> None:
-        """While the link is down, requests older than ``stale_ms`` are dropped (recorded)."""
-        if self._stale_ns:
-            for frame_id in self._ring.drop_older_than(self.clock.now_ns() - self._stale_ns):
-                self.acks.record_missing(frame_id, STALE)
-
-    def _on_link_up(self, connect_started_ns: int) -> None:
-        """Called by the reader after each (re)connect: requests from before it are not sent late."""
-        for frame_id in self._ring.drop_older_than(connect_started_ns):
-            self.acks.record_missing(frame_id, DISCONNECTED)
-
-    # --- events from the reader (called by LinkReader) -------------------
-    def _on_ack(self, msg: m.Ack, device_us: int, rx_ns: int) -> None:
-        if self.acks.on_ack(msg.frame_id):
-            self._ack_q.append((msg.frame_id, device_us, rx_ns))
-
-    def _on_photodiode(self, msg: m.Photodiode, device_us: int) -> None:
-        self._pd_q.append((msg.edge, device_us, msg.count))
-
-    def _on_error(self, msg: m.Error) -> None:
-        self._events.append(msg)
-        if msg.ref_type == m.Pulse.TYPE and msg.code in (m.ERR_BUSY, m.ERR_BAD_ARG):
-            self.acks.on_refused(msg.ref_seq, BUSY if msg.code == m.ERR_BUSY else REJECTED)
-
-    def _on_event(self, msg: m.Message) -> None:
-        self._events.append(msg)
+    def on_message(self, msg: m.Message) -> None:
+        _bounded_append(self._events, msg, self._overflow, 2)
 
     # --- consumers (off the real-time path) ------------------------------
     def drain_acks(self) -> list[AckRecord]:
         """ACKs received since the last call, oldest first."""
-        out = []
-        while self._ack_q:
-            fid, dev_us, rx_ns = self._ack_q.popleft()
-            out.append(AckRecord(fid, dev_us, self.clock_sync.to_host_ns(dev_us), rx_ns))
+        out, q, to_host = [], self._ack_q, self.clock_sync.to_host_ns
+        while q:
+            fid, dev_us, rx_ns = q.popleft()
+            out.append(AckRecord(fid, dev_us, to_host(dev_us), rx_ns))
         return out
 
     def drain_photodiode(self) -> list[PhotodiodeRecord]:
         """Photodiode edges received since the last call, oldest first."""
-        out = []
-        while self._pd_q:
-            edge, dev_us, count = self._pd_q.popleft()
-            out.append(PhotodiodeRecord(edge, dev_us, self.clock_sync.to_host_ns(dev_us), count))
+        out, q, to_host = [], self._pd_q, self.clock_sync.to_host_ns
+        while q:
+            edge, dev_us, count = q.popleft()
+            out.append(PhotodiodeRecord(edge, dev_us, to_host(dev_us), count))
         return out
 
     def drain_events(self) -> list[m.Message]:
         """HEARTBEAT, ERROR, STOPPED, INFO and CONFIG_ACK messages since the last call."""
-        out = []
-        while self._events:
-            out.append(self._events.popleft())
+        out, q = [], self._events
+        while q:
+            out.append(q.popleft())
         return out
 
     def drain_missing(self) -> list[MissingPulse]:
-        """Frames that got no acknowledged pulse since the last call, with the reason."""
-        self.acks.sweep(self.clock.now_ns())
-        out = []
-        while self.acks.missing:
-            out.append(self.acks.missing.popleft())
+        """Frames whose SENT pulse got no ACK since the last call: ``(frame_id, status)``, oldest first.
+
+        ``status`` is a later :class:`PulseStatus` (``NO_ACK``, ``BUSY``, ``REJECTED``,
+        ``DISCONNECTED``, ``CLOSED``); frames whose pulse was never sent are not here
+        (``send_pulse`` returned why).
+        """
+        out, q = [], self.link.ledger.missing
+        while q:
+            out.append(q.popleft())
         return out
 
     def counters(self) -> dict[str, int]:
-        """A snapshot of every counter (names in the keys)."""
-        c: LinkCounters = self.link.counters
-        d = self.link.decoder.counters
-        out = {"enqueued": self.enqueued, "queued_now": len(self._ring), "sent": c.pulses_sent,
-               "acked": self.acks.acked, "pending_acks": len(self.acks),
-               "unexpected_acks": self.acks.unexpected_acks}
-        out.update({f"missing_{k}": v for k, v in self.acks.counts.items()})
+        """A snapshot of every counter (names in the keys); cheap enough to log every few seconds."""
+        c, d, led = self.link.counters, self.link.decoder.counters, self.link.ledger
+        sent_counts, later = self._pulse_counts, led.counts
+        out = {"pulses_" + s.name.lower(): sent_counts[s] for s in _IMMEDIATE_KEYS}
+        out.update({"acked": later[PulseStatus.ACKED], "pending_acks": led.in_flight(),
+                    "unexpected_acks": led.unexpected_acks, "overflow_missing": led.missing_overflow,
+                    "overflow_acks": self._overflow[0], "overflow_photodiode": self._overflow[1],
+                    "overflow_events": self._overflow[2]})
+        out.update({"missing_" + s.name.lower(): later[s] for s in _LATER_KEYS})
         out.update({"crc_errors": d.crc_errors, "cobs_errors": d.cobs_errors, "short_frames": d.short_frames,
                     "overruns": d.overruns, "partial_frames": d.partial, "frames": d.frames,
                     "bytes_in": d.bytes_in})
         out.update(c.as_dict())
+        out["sent"] = c.pulses_sent
         return out
+
+
+_IMMEDIATE_KEYS = tuple(s for s in PulseStatus if s in IMMEDIATE)
+_LATER_KEYS = tuple(s for s in PulseStatus if s in LATER and s is not PulseStatus.ACKED)

@@ -9,11 +9,13 @@ layout (all little-endian). :func:`encode` makes a complete wire frame,
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import astuple, dataclass, fields
+from enum import IntEnum
 from typing import ClassVar, NamedTuple, Union
 
-from firmware_bridge.codec import encode_frame
+from firmware_bridge.codec import CRC_INIT, cobs_encode_into, encode_frame
 from vpigeon.errors import DeviceError
 
 PROTO_VERSION = 1
@@ -159,10 +161,20 @@ NAME_OF: dict[type, str] = {cls: name for name, cls in BY_NAME.items()}
 BY_TYPE: dict[int, type] = {cls.TYPE: cls for cls in BY_NAME.values()}
 _STRUCTS: dict[int, struct.Struct] = {cls.TYPE: struct.Struct(cls.FORMAT) for cls in BY_NAME.values()}
 
-#: ERROR.code values
-ERROR_CODES = {1: "BAD_CRC", 2: "BAD_LENGTH", 3: "UNKNOWN_TYPE", 4: "BAD_ARG", 5: "BUSY", 6: "OVERRUN",
-               7: "NOT_CONFIGURED"}
-ERR_BAD_ARG, ERR_BUSY = 4, 5
+class ErrorCode(IntEnum):
+    """ERROR.code values (PROTOCOL.md section 4; the C twin is ``enum proto_error`` in proto.h)."""
+
+    BAD_CRC = 1
+    BAD_LENGTH = 2
+    UNKNOWN_TYPE = 3
+    BAD_ARG = 4
+    BUSY = 5
+    OVERRUN = 6
+    NOT_CONFIGURED = 7
+
+
+#: ERROR.code -> name, as in PROTOCOL.md
+ERROR_CODES = {int(c): c.name for c in ErrorCode}
 #: HEARTBEAT.status bits
 STATUS_CONFIGURED, STATUS_PULSE_ACTIVE, STATUS_BARCODE_ACTIVE = 0x01, 0x02, 0x04
 STATUS_STOPPED, STATUS_HOST_TIMEOUT, STATUS_RX_OVERRUN = 0x08, 0x10, 0x20
@@ -230,3 +242,43 @@ def decode_payload(payload: bytes) -> Decoded:
 def field_names(cls: type) -> list[str]:
     """Body field names of a message class, in wire order."""
     return [f.name for f in fields(cls)]
+
+
+class PulseEncoder:
+    """PULSE frames, optionally with a PING right behind, in one preallocated buffer (no allocation).
+
+    ``pulse(seq, frame_id)`` returns a view of the 12 wire bytes (COBS of 10
+    payload+CRC bytes is always 11 bytes, plus the delimiter);
+    ``with_ping(seq, token)`` then appends the 10 bytes of a PING and returns
+    a view of all 22. Views stay valid (and change) with the next call; the
+    bytes equal ``encode(Pulse(frame_id, 0), seq)`` (+ ``encode(Ping(token), seq)``).
+    """
+
+    PULSE_BYTES, PING_BYTES = 12, 10
+    _PULSE = struct.Struct("<BBIH")
+    _PING = struct.Struct("<BBI")
+    _CRC = struct.Struct("<H")
+
+    def __init__(self) -> None:
+        self._payload = bytearray(10)  # type, seq, body, crc16
+        self._pulse_src = memoryview(self._payload)
+        self._pulse_crc = self._pulse_src[:8]
+        self._ping_src = self._pulse_src[:8]
+        self._ping_crc = self._pulse_src[:6]
+        self.wire = bytearray(self.PULSE_BYTES + self.PING_BYTES)
+        self._pulse_view = memoryview(self.wire)[:self.PULSE_BYTES]
+        self._both_view = memoryview(self.wire)
+
+    def pulse(self, seq: int, frame_id: int, width_us: int = 0) -> memoryview:
+        p = self._payload
+        self._PULSE.pack_into(p, 0, Pulse.TYPE, seq, frame_id & 0xFFFFFFFF, width_us)
+        self._CRC.pack_into(p, 8, binascii.crc_hqx(self._pulse_crc, CRC_INIT))
+        cobs_encode_into(self._pulse_src, self.wire)
+        return self._pulse_view
+
+    def with_ping(self, seq: int, token: int) -> memoryview:
+        p = self._payload
+        self._PING.pack_into(p, 0, Ping.TYPE, seq, token & 0xFFFFFFFF)
+        self._CRC.pack_into(p, 6, binascii.crc_hqx(self._ping_crc, CRC_INIT))
+        cobs_encode_into(self._ping_src, self.wire, self.PULSE_BYTES)
+        return self._both_view

@@ -1,198 +1,221 @@
-"""The pulse queue between the 120 Hz loop and the writer thread, and ACK gap tracking.
+"""Per-frame pulse outcomes, and the ledger of pulses written to the device.
 
-:class:`PulseRing` is a fixed-size ring of ``(frame_id, enqueue_ns)`` in
-preallocated lists: ``push`` never allocates a container, never blocks
-on I/O, and when the ring is full drops the *oldest* entry and returns its
-frame id so the caller can record the gap. :class:`AckTracker` remembers the
-pulses written to the device and decides, from the ACKs (which a device sends
-in order), BUSY errors, timeouts and disconnects, exactly which frame ids got
-no pulse.
+:class:`PulseStatus` is the one table of what happened to a frame's sync
+pulse. :meth:`SyncClient.send_pulse` returns an *immediate* code (the loop
+stores it in a uint8 column of the frame row); a pulse that went out
+(``SENT``) is resolved *later* by the reader thread to an ACK
+(:meth:`SyncClient.drain_acks`) or to one of the later codes, reported per
+frame id by :meth:`SyncClient.drain_missing`. ``status.name.lower()`` is the
+name used in logs and docs.
+
+:class:`PulseLedger` records the pulses written, in order: a fixed ring of
+preallocated C arrays with one producer (the thread that writes PULSEs, under
+the link's write lock) and one consumer (the reader thread, which resolves
+each pulse from the ACKs -- a device answers in order --, ERROR BUSY /
+BAD_ARG, the ACK timeout and link loss). Each array has a single writer, so
+the two threads share no lock; the GIL orders the stores.
 """
 
 from __future__ import annotations
 
-import threading
+from array import array
 from collections import deque
+from enum import IntEnum
 from typing import NamedTuple
 
-#: reasons a frame got no (acknowledged) pulse
-QUEUE_OVERFLOW, STALE, DISCONNECTED, NO_ACK, BUSY, REJECTED, CLOSED = (
-    "queue_overflow", "stale", "disconnected", "no_ack", "busy", "rejected", "closed")
-REASONS = (QUEUE_OVERFLOW, STALE, DISCONNECTED, NO_ACK, BUSY, REJECTED, CLOSED)
+
+class PulseStatus(IntEnum):
+    """What happened to one frame's sync pulse (fits a uint8 column)."""
+
+    #: no pulse was asked for this frame (e.g. a dropped slot); for the loop's own use
+    NONE = 0
+    #: immediate: the whole PULSE frame was written to the port now
+    SENT = 1
+    #: immediate: no device has connected since ``open()``
+    NO_DEVICE = 2
+    #: immediate: the link is down (reconnecting); later: it went down before the ACK
+    DISCONNECTED = 3
+    #: immediate: the OS write buffer was full (nothing, or a torn frame the device discards, went out)
+    WOULD_BLOCK = 4
+    #: immediate: another thread was writing to the port at that instant (never waited for)
+    CONTENDED = 5
+    #: immediate: the ledger holds ``capacity`` unresolved pulses (the reader thread is not keeping up)
+    QUEUE_FULL = 6
+    #: immediate: the client is closed; later: it closed before the ACK arrived
+    CLOSED = 7
+    #: later: the device acknowledged the pulse (reported through ``drain_acks``)
+    ACKED = 8
+    #: later: no ACK within the ACK timeout, or a later frame's ACK came first
+    NO_ACK = 9
+    #: later: the firmware answered ERROR BUSY (its pulse queue was full)
+    BUSY = 10
+    #: later: the firmware answered ERROR BAD_ARG
+    REJECTED = 11
+
+
+#: codes :meth:`SyncClient.send_pulse` returns
+IMMEDIATE = frozenset({PulseStatus.SENT, PulseStatus.NO_DEVICE, PulseStatus.DISCONNECTED, PulseStatus.WOULD_BLOCK,
+                       PulseStatus.CONTENDED, PulseStatus.QUEUE_FULL, PulseStatus.CLOSED})
+#: codes a SENT pulse resolves to (all but ACKED come out of ``drain_missing``)
+LATER = frozenset({PulseStatus.ACKED, PulseStatus.NO_ACK, PulseStatus.BUSY, PulseStatus.REJECTED,
+                   PulseStatus.DISCONNECTED, PulseStatus.CLOSED})
 
 
 class MissingPulse(NamedTuple):
-    """A frame the loop asked a pulse for that has no ACK; ``reason`` is one of :data:`REASONS`."""
+    """A frame whose SENT pulse was not acknowledged, and why (a later :class:`PulseStatus`)."""
 
     frame_id: int
-    reason: str
+    status: PulseStatus
+
+    @property
+    def reason(self) -> str:
+        """The status name for logs (``"no_ack"``, ``"busy"``, ...)."""
+        return self.status.name.lower()
 
 
-class PulseRing:
-    """Bounded FIFO of pulse requests; full -> the oldest is dropped.
+_WRITING, _WRITTEN, _FAILED = 0, 1, 2
+_U32 = 0xFFFFFFFF
 
-    Storage is two preallocated Python lists (cheaper per item than numpy
-    scalars on this path); ``push`` allocates no container.
+
+class PulseLedger:
+    """Pulses written to the device, from write to ACK (or loss); bounded, allocation-free per pulse.
+
+    Producer side (the writing thread, under the link's write lock):
+    :meth:`full`, :meth:`publish` before the write, :meth:`complete` after.
+    A pulse is published *before* its bytes go out, so its ACK can never
+    arrive first. Consumer side (the reader thread only): :meth:`on_ack`,
+    :meth:`on_refused`, :meth:`sweep`, :meth:`resolve_all`. Frames that end
+    without an ACK are appended to :attr:`missing` (bounded; the log drains it).
 
     Parameters
     ----------
     capacity : int
-        Entries held; at 120 Hz, 64 is half a second of backlog.
+        Unresolved pulses held (power of two); 1024 is 8.5 s at 120 Hz.
+    missing_max : int
+        Bound of :attr:`missing`; beyond it the oldest record is dropped and
+        counted in :attr:`missing_overflow` (the per-status counts stay exact).
     """
 
-    def __init__(self, capacity: int = 64):
+    def __init__(self, capacity: int = 1024, missing_max: int = 2048):
+        if capacity & (capacity - 1):
+            raise ValueError(f"capacity {capacity} is not a power of two")
         self.capacity = capacity
-        self._frame = [0] * capacity  # (capacity,) frame ids
-        self._t_ns = [0] * capacity  # (capacity,) host ns at enqueue
-        self._head = 0  # index of the oldest entry
-        self._count = 0
-        self._lock = threading.Lock()
-
-    def __len__(self) -> int:
-        return self._count
-
-    def push(self, frame_id: int, t_ns: int) -> int:
-        """Append; return the frame id dropped to make room, or -1."""
-        with self._lock:
-            dropped = -1
-            cap = self.capacity
-            if self._count == cap:
-                dropped = self._frame[self._head]
-                self._head = (self._head + 1) % cap
-                self._count -= 1
-            i = (self._head + self._count) % cap
-            self._frame[i] = frame_id
-            self._t_ns[i] = t_ns
-            self._count += 1
-            return dropped
-
-    def pop(self) -> tuple[int, int] | None:
-        """Remove and return the oldest ``(frame_id, enqueue_ns)``, or None when empty."""
-        with self._lock:
-            if not self._count:
-                return None
-            i = self._head
-            self._head = (i + 1) % self.capacity
-            self._count -= 1
-            return self._frame[i], self._t_ns[i]
-
-    def drop_older_than(self, t_ns: int) -> list[int]:
-        """Remove the entries enqueued before ``t_ns``; return their frame ids (oldest first)."""
-        out = []
-        with self._lock:
-            while self._count and self._t_ns[self._head] < t_ns:
-                out.append(self._frame[self._head])
-                self._head = (self._head + 1) % self.capacity
-                self._count -= 1
-        return out
-
-    def pop_all(self) -> list[int]:
-        """Remove everything; return the frame ids (oldest first)."""
-        out = []
-        while (item := self.pop()) is not None:
-            out.append(item[0])
-        return out
-
-
-class Doorbell:
-    """A cheap wake-up from the loop thread to the writer thread.
-
-    ``ring`` costs one lock release (no Condition, no allocation); ``wait``
-    blocks until the next ring or the timeout. Rings before a wait are merged.
-    """
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._lock.acquire()
-
-    def ring(self) -> None:
-        if self._lock.locked():  # armed: wake the waiter (or the next wait returns at once)
-            try:
-                self._lock.release()
-            except RuntimeError:
-                pass  # another thread rang it in between
-
-    def wait(self, timeout_s: float) -> bool:
-        """True when rung (and re-armed), False on timeout."""
-        return self._lock.acquire(timeout=max(timeout_s, 0.0))
-
-
-class _Pending(NamedTuple):
-    seq: int
-    frame_id: int
-    sent_ns: int
-
-
-class AckTracker:
-    """Pulses written but not yet acknowledged; resolves each to ACKed or missing.
-
-    Parameters
-    ----------
-    ack_timeout_ns : int
-        A pulse with no ACK after this long is missing (``no_ack``).
-    max_pending : int
-        Bound on remembered pulses (oldest beyond it are declared ``no_ack``).
-    """
-
-    def __init__(self, ack_timeout_ns: int = 500_000_000, max_pending: int = 4096):
-        self.ack_timeout_ns = ack_timeout_ns
-        self.max_pending = max_pending
-        self._pending: deque[_Pending] = deque()
-        self._lock = threading.Lock()  # guards _pending
-        self._count_lock = threading.Lock()  # guards missing + counts (loop and reader threads)
-        self.missing: deque[MissingPulse] = deque(maxlen=100_000)
-        self.counts = dict.fromkeys(REASONS, 0)
-        self.acked = 0
+        self._mask = capacity - 1
+        # C arrays: a store keeps the value, not the caller's int object (nothing outlives a call)
+        self._frame = array("q", bytes(8 * capacity))  # (capacity,) frame ids
+        self._seq = array("B", bytes(capacity))  # (capacity,) PULSE seq bytes
+        self._t_ns = array("q", bytes(8 * capacity))  # (capacity,) host ns at write
+        self._written = array("B", [_WRITTEN]) * capacity  # (capacity,) producer only: _WRITING/_WRITTEN/_FAILED
+        self._resolved = array("q", bytes(8 * capacity))  # (capacity,) consumer only: position + 1 once resolved
+        self.published = 0  # producer only: pulses published (absolute position of the next)
+        self._head = 0  # consumer only: oldest position not yet resolved
+        self.missing: deque[MissingPulse] = deque(maxlen=missing_max)
+        self.missing_overflow = 0
+        self.counts = [0] * len(PulseStatus)  # later outcomes, by status value
         self.unexpected_acks = 0
 
-    def __len__(self) -> int:
-        return len(self._pending)
+    @property
+    def acked(self) -> int:
+        return self.counts[PulseStatus.ACKED]
 
-    def record_missing(self, frame_id: int, reason: str) -> None:
-        """Record that ``frame_id`` got no pulse (any thread; also called with ``_lock`` held)."""
-        with self._count_lock:
-            self.missing.append(MissingPulse(frame_id, reason))
-            self.counts[reason] += 1
+    # --- producer ----------------------------------------------------------------
+    def full(self) -> bool:
+        return self.published - self._head >= self.capacity
 
-    def sent(self, seq: int, frame_id: int, sent_ns: int) -> None:
-        with self._lock:
-            self._pending.append(_Pending(seq, frame_id, sent_ns))
-            while len(self._pending) > self.max_pending:
-                self.record_missing(self._pending.popleft().frame_id, NO_ACK)
+    def publish(self, frame_id: int, seq: int, t_ns: int) -> int:
+        """Record a pulse about to be written; returns its slot for :meth:`complete`."""
+        i = self.published & self._mask
+        self._frame[i] = frame_id
+        self._seq[i] = seq
+        self._t_ns[i] = t_ns
+        self._written[i] = _WRITING
+        self.published += 1
+        return i
 
-    def on_ack(self, frame_id: int) -> bool:
-        """An ACK for ``frame_id``; earlier unacknowledged pulses are missing. False if unknown."""
-        with self._lock:
-            for i, p in enumerate(self._pending):
-                if p.frame_id == frame_id:
-                    break
-            else:
-                self.unexpected_acks += 1
-                return False
-            for _ in range(i):
-                self.record_missing(self._pending.popleft().frame_id, NO_ACK)
-            self._pending.popleft()
-            self.acked += 1
-            return True
+    def complete(self, slot: int, ok: bool) -> None:
+        """The write of ``slot`` finished; ``ok`` False: nothing usable went out (never resolved)."""
+        self._written[slot] = _WRITTEN if ok else _FAILED
 
-    def on_refused(self, ref_seq: int, reason: str) -> bool:
-        """The device refused the message ``ref_seq`` (ERROR BUSY / BAD_ARG)."""
-        with self._lock:
-            for p in self._pending:
-                if p.seq == ref_seq:
-                    self._pending.remove(p)
-                    self.record_missing(p.frame_id, reason)
-                    return True
-            return False
+    # --- consumer ----------------------------------------------------------------
+    def in_flight(self) -> int:
+        """Pulses written and not yet resolved (an upper bound; consumer side)."""
+        return self.published - self._head
 
-    def sweep(self, now_ns: int) -> None:
-        """Declare pulses older than the ACK timeout missing."""
-        with self._lock:
-            while self._pending and now_ns - self._pending[0].sent_ns > self.ack_timeout_ns:
-                self.record_missing(self._pending.popleft().frame_id, NO_ACK)
+    def _open(self, pos: int) -> bool:
+        i = pos & self._mask
+        return self._resolved[i] != pos + 1 and self._written[i] != _FAILED
 
-    def disconnect(self) -> None:
-        """The link went down: every pending pulse is missing (``disconnected``)."""
-        with self._lock:
-            while self._pending:
-                self.record_missing(self._pending.popleft().frame_id, DISCONNECTED)
+    def _resolve(self, pos: int, status: PulseStatus) -> None:
+        i = pos & self._mask
+        self._resolved[i] = pos + 1
+        self.counts[status] += 1
+        if status is not PulseStatus.ACKED:
+            if len(self.missing) == self.missing.maxlen:
+                self.missing_overflow += 1
+            self.missing.append(MissingPulse(self._frame[i], status))
+
+    def _advance(self) -> None:
+        end = self.published
+        while self._head < end and not self._open(self._head):
+            self._head += 1
+
+    def match_ack(self, frame_id: int) -> int:
+        """The position of the open pulse an ACK for (u32) ``frame_id`` names, or -1 (counted unexpected)."""
+        pos, end = self._head, self.published
+        while pos < end and not (self._open(pos) and self._frame[pos & self._mask] & _U32 == frame_id):
+            pos += 1
+        if pos == end:
+            self.unexpected_acks += 1
+            return -1
+        return pos
+
+    def frame_at(self, pos: int) -> int:
+        """The full frame id of the pulse at ``pos``."""
+        return self._frame[pos & self._mask]
+
+    def resolve_ack(self, pos: int) -> None:
+        """The pulse at ``pos`` (from :meth:`match_ack`) is ACKED; the open ones before it are NO_ACK."""
+        for p in range(self._head, pos):
+            if self._open(p):
+                self._resolve(p, PulseStatus.NO_ACK)
+        self._resolve(pos, PulseStatus.ACKED)
+        self._advance()
+
+    def on_ack(self, frame_id: int) -> int:
+        """:meth:`match_ack` then :meth:`resolve_ack`; returns the full frame id, or -1."""
+        pos = self.match_ack(frame_id)
+        if pos < 0:
+            return -1
+        self.resolve_ack(pos)
+        return self.frame_at(pos)
+
+    def on_refused(self, seq: int, status: PulseStatus) -> bool:
+        """The device refused the PULSE with ``seq`` (ERROR BUSY / BAD_ARG): that frame gets ``status``."""
+        for pos in range(self._head, self.published):
+            if self._open(pos) and self._seq[pos & self._mask] == seq:
+                self._resolve(pos, status)
+                self._advance()
+                return True
+        return False
+
+    def sweep(self, now_ns: int, timeout_ns: int) -> None:
+        """Open pulses written more than ``timeout_ns`` before ``now_ns`` are NO_ACK."""
+        self._advance()
+        while self._head < self.published and now_ns - self._t_ns[self._head & self._mask] > timeout_ns:
+            if self._open(self._head):
+                self._resolve(self._head, PulseStatus.NO_ACK)
+            self._head += 1
+            self._advance()
+
+    def resolve_all(self, status: PulseStatus) -> int:
+        """Every open pulse gets ``status`` (link lost, client closed); returns how many.
+
+        Call it only while no pulse is being written (the link holds its write lock).
+        """
+        n = 0
+        for pos in range(self._head, self.published):
+            if self._open(pos):
+                self._resolve(pos, status)
+                n += 1
+        self._head = self.published
+        return n

@@ -18,17 +18,20 @@ from __future__ import annotations
 import random
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from firmware_bridge import messages as m
 from firmware_bridge.codec import FrameDecoder
 
 U32 = 0xFFFFFFFF
-ERR_BAD_CRC, ERR_BAD_LENGTH, ERR_UNKNOWN_TYPE, ERR_OVERRUN = 1, 2, 3, 6
+E = m.ErrorCode
 PULSE_QUEUE_DEPTH = 4
 PULSE_GAP_US = 10
 PULSE_MIN_US, PULSE_MAX_US = 10, 60000
 #: time from a PULSE's delimiter to the leading edge the device schedules, µs
 EDGE_LEAD_US = 20
+#: pulses kept in :attr:`SimDevice.pin_log` (the newest; 8.5 s at 120 Hz); ``pulses_emitted`` counts all
+PIN_LOG_PULSES = 1024
 
 
 @dataclass
@@ -63,8 +66,7 @@ class SimDeviceParams:
     seed: int = 0
 
 
-@dataclass(frozen=True)
-class PinPulse:
+class PinPulse(NamedTuple):
     """One pulse (or barcode bit) the device drove on its sync output, device µs."""
 
     frame_id: int  # -1 for barcode bits
@@ -87,8 +89,8 @@ class SimDevice:
     def __init__(self, params: SimDeviceParams, boot_host_ns: int):
         self.params = params
         self._rng = random.Random(params.seed)
-        #: pulses driven on the sync output (for tests: compare to ACK times)
-        self.pin_log: deque[PinPulse] = deque(maxlen=100_000)
+        #: the newest pulses driven on the sync output (for tests: compare to ACK times); bounded
+        self.pin_log: deque[PinPulse] = deque(maxlen=PIN_LOG_PULSES)
         self.boots = 0
         self.reboot(boot_host_ns)
 
@@ -146,9 +148,14 @@ class SimDevice:
                 continue
             self._backlog.append((host_ns, payload))
         after = (c.crc_errors, c.cobs_errors + c.short_frames, c.overruns)
-        for code, was, now in zip((ERR_BAD_CRC, ERR_BAD_LENGTH, ERR_OVERRUN), before, after):
+        for code, was, now in zip((E.BAD_CRC, E.BAD_LENGTH, E.OVERRUN), before, after):
             if now > was:
                 self._queue_error(code, 0, 0, host_ns)
+
+    @property
+    def rx_overrun(self) -> bool:
+        """A received frame was lost because the buffer was full (HEARTBEAT status bit 5)."""
+        return self._overrun
 
     @property
     def rx_errors(self) -> int:
@@ -216,12 +223,12 @@ class SimDevice:
             seq, msg = m.decode_payload(payload)
         except m.MessageError as exc:
             self.rx_msg_errors += 1
-            code = ERR_UNKNOWN_TYPE if exc.reason == "unknown_type" else ERR_BAD_LENGTH
+            code = E.UNKNOWN_TYPE if exc.reason == "unknown_type" else E.BAD_LENGTH
             self._queue_error(code, payload[0], payload[1], now_ns)
             return
         if not m.is_host_to_device(msg.TYPE):
             self.rx_msg_errors += 1
-            self._queue_error(ERR_UNKNOWN_TYPE, msg.TYPE, seq, now_ns)
+            self._queue_error(E.UNKNOWN_TYPE, msg.TYPE, seq, now_ns)
             return
         self.rx_frames += 1
         self._last_rx_ns = now_ns
@@ -234,7 +241,7 @@ class SimDevice:
 
     def _on_config(self, msg: m.Config, seq, arrived_ns, now_ns):
         if not PULSE_MIN_US <= msg.pulse_width_us <= PULSE_MAX_US or msg.polarity > 1:
-            self._queue_error(m.ERR_BAD_ARG, msg.TYPE, seq, now_ns)
+            self._queue_error(E.BAD_ARG, msg.TYPE, seq, now_ns)
             return
         self.config, self.configured, self.stopped = msg, True, False
         now_us = self.device_us(now_ns)
@@ -255,13 +262,13 @@ class SimDevice:
     def _on_pulse(self, msg: m.Pulse, seq, arrived_ns, now_ns):
         width = msg.width_us or self.config.pulse_width_us
         if not PULSE_MIN_US <= width <= PULSE_MAX_US:
-            self._queue_error(m.ERR_BAD_ARG, msg.TYPE, seq, now_ns)
+            self._queue_error(E.BAD_ARG, msg.TYPE, seq, now_ns)
             return
         now_us = self.device_us(now_ns)
         while self._pulses and self._pulses[0].end_us <= now_us:
             self._pulses.popleft()
         if len(self._pulses) > PULSE_QUEUE_DEPTH:  # one active + 4 queued
-            self._queue_error(m.ERR_BUSY, msg.TYPE, seq, now_ns)
+            self._queue_error(E.BUSY, msg.TYPE, seq, now_ns)
             return
         self.stopped = False
         start = now_us + EDGE_LEAD_US

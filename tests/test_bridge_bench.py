@@ -29,7 +29,8 @@ def test_uart_log_round_trips_in_simulated_time(tmp_path):
 
 
 def test_benchmark_main_runs_and_reports_every_target(capsys):
-    assert bridge_pty.main(["bridge_pty", "--pings", "5", "--pulses", "5", "--calls", "2000", "--json"]) == 0
+    args = ["bridge_pty", "--pings", "5", "--pulses", "5", "--calls", "2000", "--edge-frames", "24", "--json"]
+    assert bridge_pty.main(args) == 0
     res = json.loads(capsys.readouterr().out)
     assert set(res["targets"]) == {"fw-host-pty", "fw-simavr-pty", "sim-pty", "sim"}
     for name, t in res["targets"].items():
@@ -38,4 +39,15 @@ def test_benchmark_main_runs_and_reports_every_target(capsys):
             continue
         assert t["ping_rtt_us"]["n"] == 5 and t["pulse_ack_us"]["n"] == 5, name
     assert res["targets"]["fw-simavr-pty"].get("simulated", {"ping_rtt_us": {"n": 5}})["ping_rtt_us"]["n"] >= 5
-    assert res["send_pulse_cpu_ns"]["connected"] > 0
+    assert res["send_pulse_cpu_ns"]["connected"] > 0 and res["send_pulse_cpu_ns"]["no_device"] > 0
+    if "skipped" in res["pulse_to_edge"]:
+        assert not in_ci(), res["pulse_to_edge"]["skipped"]
+        return
+    run = res["pulse_edge_run"]
+    assert run["frames"] == 24 and run["sent"] == run["acked"] == res["pulse_to_edge"]["n"] == 24
+    assert run["rising_edges"] == 24 and run["acks_without_edge"] == 0  # every ACK is an edge in the device's log
+    for key in ("pulse_to_edge", "pulse_to_edge_ack", "send_pulse_call"):
+        s = res[key]
+        assert s["min_us"] <= s["median_us"] <= s["p99_us"] <= s["p99_9_us"] <= s["max_us"], key
+    assert res["pulse_to_edge"]["min_us"] > 0  # the exact clock: every edge after its call
+    assert len(run["loadavg_before"]) == 3

@@ -9,33 +9,11 @@ import pytest
 from controller.interfaces import SyncDevice, SyncEventSource
 from firmware_bridge import messages as m
 from firmware_bridge.host import SyncClient
+from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.transports.sim import SimTransport
 from vpigeon.errors import DeviceError
 
-
-def wait_for(cond, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not cond() and time.monotonic() < deadline:
-        time.sleep(0.005)
-    return bool(cond())
-
-
-def run_frames(client, n: int, period_s: float = 1 / 120, first: int = 0, photodiode: bool = False) -> list[int]:
-    """Send ``n`` pulses at ``period_s`` like the rig loop; return the present times (ns)."""
-    presents = []
-    for i in range(first, first + n):
-        t = time.monotonic_ns()
-        client.send_pulse(i)
-        if photodiode:
-            client.on_present(i % 2 == 0, t)
-            presents.append(t)
-        time.sleep(period_s)
-    return presents
-
-
-def accounted(client) -> int:
-    c = client.counters()
-    return c["acked"] + sum(v for k, v in c.items() if k.startswith("missing_"))
+from bridge_helpers import accounted, run_frames, wait_for
 
 
 def test_client_implements_the_rig_protocols():
@@ -61,7 +39,7 @@ def test_ack_timestamps_agree_with_the_pin_edges():
     tr = SimTransport("sim://?latency_us=300&jitter_us=100&drift_ppm=40")
     with SyncClient(tr) as client:
         run_frames(client, 60)
-        assert wait_for(lambda: client.acks.acked == 60)
+        assert wait_for(lambda: client.counters()["acked"] == 60)
         acks = client.drain_acks()
         pins = {p.frame_id: p for p in tr.device.pin_log}
     assert [a.frame_id for a in acks] == list(range(60))
@@ -111,18 +89,20 @@ def test_no_device_is_a_clear_error_naming_the_url():
         SyncClient(tr).open(timeout_s=0.3)
 
 
-def test_send_pulse_never_blocks_or_raises_without_a_device():
+def test_send_pulse_without_a_device_is_no_device_and_nothing_is_kept():
     tr = SimTransport("sim://?reconnect_ms=60000")
     tr.unplug()
-    client = SyncClient(tr, queue_size=16, stale_ms=0).open(wait=False)
+    client = SyncClient(tr)
+    assert client.send_pulse(0) is PulseStatus.NO_DEVICE  # before open
+    client.open(wait=False)
     try:
-        for i in range(100):
-            client.send_pulse(i)
+        assert all(client.send_pulse(i) is PulseStatus.NO_DEVICE for i in range(1, 100))
         c = client.counters()
-        assert c["queued_now"] == 16 and c["missing_queue_overflow"] == 84
-        assert [p.frame_id for p in client.drain_missing()] == list(range(84))
+        assert c["pulses_no_device"] == 100 and c["pulses_sent"] == 0 and c["pending_acks"] == 0
+        assert client.drain_missing() == []  # the loop has the immediate code; nothing later
     finally:
         client.close()
+    assert client.send_pulse(100) is PulseStatus.CLOSED
 
 
 def test_barcode_encodes_the_pulse_count_on_the_pin():
@@ -139,12 +119,16 @@ def test_barcode_encodes_the_pulse_count_on_the_pin():
     assert value == 5
 
 
-def test_close_stops_the_writer_before_stop_so_no_pulse_follows_it():
-    tr = SimTransport("sim://?slow_us=5000")
-    client = SyncClient(tr, stale_ms=0).open()
-    for i in range(40):  # far more than a 200 msg/s device takes: most are still queued at close
-        client.send_pulse(i)
+def test_close_resolves_every_pulse_and_none_follows_the_stop():
+    tr = SimTransport("sim://?slow_us=5000&rx_queue_frames=64")
+    client = SyncClient(tr).open()
+    statuses = [client.send_pulse(i) for i in range(40)]  # a 200 msg/s device: most are unanswered at close
     client.close()
     assert tr.device.stopped and client.link.stopped.is_set()
-    assert client.acks.counts["closed"] > 0
+    sent = statuses.count(PulseStatus.SENT)
+    missing = client.drain_missing()
+    c = client.counters()
+    assert sent == c["pulses_sent"] and c["acked"] + len(missing) == sent
+    assert {p.status for p in missing} <= {PulseStatus.CLOSED, PulseStatus.BUSY, PulseStatus.NO_ACK}
     assert accounted(client) == 40
+    assert client.send_pulse(40) is PulseStatus.CLOSED and accounted(client) == 41

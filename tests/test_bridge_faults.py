@@ -8,10 +8,11 @@ import time
 from firmware_bridge import messages as m
 from firmware_bridge.codec import encode_frame
 from firmware_bridge.host import SyncClient
+from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.simserve import PtyDeviceServer
 from firmware_bridge.transports.sim import SimTransport
 
-from test_bridge_client import accounted, run_frames, wait_for
+from bridge_helpers import accounted, run_frames, wait_for
 
 
 def test_corrupted_dropped_duplicated_bytes_are_counted_and_survived():
@@ -38,7 +39,7 @@ def test_garbage_before_the_first_delimiter_resyncs_within_one_frame():
     tr = SimTransport("sim://?garbage=200&seed=5")
     with SyncClient(tr) as client:
         run_frames(client, 10, period_s=0.003)
-        assert wait_for(lambda: client.acks.acked == 10)
+        assert wait_for(lambda: client.counters()["acked"] == 10)
         c = client.counters()
     assert tr.faults.garbage_bytes == 200
     assert c["partial_frames"] + c["crc_errors"] + c["cobs_errors"] + c["short_frames"] + c["overruns"] >= 1
@@ -49,7 +50,10 @@ def test_unplug_mid_run_then_replug_resumes_with_lost_pulses_known():
     tr = SimTransport("sim://?disconnect_after=60&reconnect_ms=250")
     client = SyncClient(tr).open()
     try:
-        run_frames(client, 150)  # 1.25 s at 120 Hz; the loop never blocks meanwhile
+        statuses = []
+        for i in range(150):  # 1.25 s at 120 Hz; the loop never blocks meanwhile
+            statuses.append(client.send_pulse(i))
+            time.sleep(1 / 120)
         assert wait_for(lambda: accounted(client) == 150)
         c = client.counters()
         acked = {a.frame_id for a in client.drain_acks()}
@@ -58,28 +62,30 @@ def test_unplug_mid_run_then_replug_resumes_with_lost_pulses_known():
         client.close()
     assert tr.faults.disconnects == 1 and c["disconnects"] == 1 and c["reconnects"] == 1
     lost = {p.frame_id for p in missing}
-    assert acked | lost == set(range(150)) and not acked & lost
+    not_sent = {i for i, st in enumerate(statuses) if st is not PulseStatus.SENT}
+    assert acked | lost | not_sent == set(range(150)) and not acked & lost and not (acked | lost) & not_sent
+    assert {statuses[i] for i in not_sent} <= {PulseStatus.DISCONNECTED}
+    lost |= not_sent
     assert 5 <= len(lost) <= 90  # ~250 ms of frames plus the handshake (fewer if the machine is loaded)
-    assert {p.reason for p in missing} <= {"disconnected", "stale", "no_ack", "queue_overflow"}
+    assert {p.status for p in missing} <= {PulseStatus.DISCONNECTED, PulseStatus.NO_ACK}
     assert max(acked) == 149  # resumed to the end
     assert tr.device.boots == 2  # it was a fresh device after the replug
 
 
-def test_device_slower_than_120_hz_keeps_memory_bounded():
+def test_device_slower_than_120_hz_refuses_pulses_now_and_keeps_nothing():
     tr = SimTransport("sim://?slow_us=20000&rx_queue_frames=4")  # 50 messages/s at most
-    client = SyncClient(tr, queue_size=16, stale_ms=50).open()
+    client = SyncClient(tr).open()
     try:
-        peak = 0
+        statuses = []
         for i in range(120):
-            client.send_pulse(i)
-            peak = max(peak, client.counters()["queued_now"])
+            statuses.append(client.send_pulse(i))
             time.sleep(1 / 120)
         assert wait_for(lambda: accounted(client) == 120, 10)
         c = client.counters()
     finally:
         client.close()
-    assert peak <= 16 and c["pending_acks"] <= 16
-    assert c["missing_stale"] + c["missing_queue_overflow"] > 0
+    assert not tr.device.rx_overrun  # a full device buffer refused the write; no frame fell on its floor
+    assert statuses.count(PulseStatus.WOULD_BLOCK) == c["pulses_would_block"] > 0
     assert 20 < c["acked"] < 120
 
 
@@ -92,7 +98,7 @@ def test_malformed_replies_are_ignored_and_counted():
         tr.inject(b"\x05\x11\x22\x00")  # bad COBS
         tr.inject(m.encode(m.Ack(999_999, 5), 203) * 2)  # unknown frame id, then a duplicate seq
         run_frames(client, 5, period_s=0.003)
-        assert wait_for(lambda: client.acks.acked == 5)
+        assert wait_for(lambda: client.counters()["acked"] == 5)
         c = client.counters()
     assert c["malformed_unknown_type"] == 1 and c["malformed_bad_length"] == 1
     assert c["wrong_direction"] == 1 and c["cobs_errors"] == 1
@@ -106,7 +112,8 @@ def test_device_errors_busy_are_mapped_to_frames():
             client.send_pulse(i)
         assert wait_for(lambda: accounted(client) == 8, 3)
         missing = client.drain_missing()
-    assert missing[0] == (5, "busy")
+    assert missing[0] == (5, PulseStatus.BUSY) and missing[0].reason == "busy"
+    assert client.counters()["missing_busy"] >= 1
     assert client.counters()["device_errors"] >= 1
 
 
@@ -128,7 +135,7 @@ def test_replug_under_a_new_port_name_is_found_through_a_stable_symlink(tmp_path
     second = None
     try:
         run_frames(client, 10, period_s=0.003)
-        assert wait_for(lambda: client.acks.acked == 10)
+        assert wait_for(lambda: client.counters()["acked"] == 10)
         first.close()  # unplug
         assert wait_for(lambda: client.counters()["disconnects"] == 1)
         second = PtyDeviceServer("sim://")  # replug: a new /dev/pts/N
@@ -136,7 +143,7 @@ def test_replug_under_a_new_port_name_is_found_through_a_stable_symlink(tmp_path
         os.symlink(second.path, link)
         assert wait_for(lambda: client.counters()["reconnects"] == 1)
         run_frames(client, 10, period_s=0.003, first=10)
-        assert wait_for(lambda: client.acks.acked == 20)
+        assert wait_for(lambda: client.counters()["acked"] == 20)
         assert client.transport.port == str(link)
     finally:
         client.close()

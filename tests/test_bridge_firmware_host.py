@@ -6,56 +6,20 @@ and skips locally / fails in CI when the C toolchain is missing.
 
 from __future__ import annotations
 
-import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
 
-from conftest import require, require_program
 from firmware_bridge import messages as m
 from firmware_bridge.host import SyncClient
+from firmware_bridge.pulses import PulseStatus
 
-from test_bridge_client import accounted, run_frames, wait_for
-
-FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
-FW_HOST = FW_DIR / "build" / "vpigeon-fw-host"
-
-
-def build_fw_host() -> Path:
-    """``make host`` (incremental); skip locally / fail in CI without a C toolchain."""
-    require_program("make", "apt-get install -y make")
-    require("a C compiler (cc)", shutil.which("cc") is not None or shutil.which("gcc") is not None,
-            "apt-get install -y gcc")
-    build = subprocess.run(["make", "-C", str(FW_DIR), "host"], capture_output=True, text=True, timeout=120)
-    assert build.returncode == 0, build.stdout + build.stderr
-    assert FW_HOST.exists()
-    return FW_HOST
+from bridge_helpers import FwHost, accounted, build_fw_host, run_frames, wait_for
 
 
 @pytest.fixture(scope="module")
 def fw_host_binary() -> Path:
     return build_fw_host()
-
-
-class FwHost:
-    """A running vpigeon-fw-host; ``path`` is its pty."""
-
-    def __init__(self, binary: Path, edges: Path, *args: str):
-        self.edges_path = edges
-        self.proc = subprocess.Popen([str(binary), "--edges", str(edges), *args],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.path = self.proc.stdout.readline().strip()
-        assert self.path.startswith("/dev/"), self.proc.stderr.read()
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-        return self.proc.wait(5)
-
-    def edges(self) -> list[tuple[int, int]]:
-        rows = [line.split(",") for line in self.edges_path.read_text().split()]
-        return [(int(t), int(level)) for t, level in rows]
 
 
 @pytest.fixture
@@ -104,7 +68,7 @@ def test_fw_host_photodiode_and_clock_sync(fw):
 
 
 def test_fw_host_killed_mid_run_is_counted_and_the_loop_continues(fw):
-    client = SyncClient(fw.path, stale_ms=20).open()
+    client = SyncClient(fw.path).open()
     try:
         run_frames(client, 20)
         fw.proc.kill()
@@ -114,5 +78,7 @@ def test_fw_host_killed_mid_run_is_counted_and_the_loop_continues(fw):
         missing = client.drain_missing()
     finally:
         client.close()
-    assert len(missing) >= 35 and all(p.frame_id >= 15 for p in missing)
-    assert {p.reason for p in missing} <= {"disconnected", "stale", "no_ack"}
+    c = client.counters()
+    not_sent = c["pulses_disconnected"] + c["pulses_would_block"]
+    assert len(missing) + not_sent >= 35 and all(p.frame_id >= 15 for p in missing)
+    assert {p.status for p in missing} <= {PulseStatus.DISCONNECTED, PulseStatus.NO_ACK}

@@ -160,7 +160,7 @@ def test_queued_pulses_start_10us_after_the_previous(device):
     device.wait_for(m.Error)
     device.poll(0.05)
     acks, errors = device.of(m.Ack), device.of(m.Error)
-    assert len(acks) == 5 and errors and errors[0].code == m.ERR_BUSY
+    assert len(acks) == 5 and errors and errors[0].code == m.ErrorCode.BUSY
     assert [b.t_us - a.t_us for a, b in zip(acks, acks[1:])] == [5010] * 4
     device.poll(0.05)
     rises = [c for c, level in device.edges() if level == 1]
@@ -246,14 +246,14 @@ def test_sync_client_drives_the_simulated_avr_at_120hz(simavr_binary, tmp_path):
     """The host library (SyncClient) against the real firmware: every frame ACKed,
     each ACK time the leading edge the timer made, in simulated cycles."""
     from firmware_bridge.host import SyncClient
-    from test_bridge_client import accounted, run_frames, wait_for
+    from bridge_helpers import accounted, run_frames, wait_for
 
     dev = SimAvrDevice(simavr_binary, tmp_path)
     dev.port.close()  # SyncClient opens the pty itself
     try:
         cfg = m.Config(pulse_width_us=2000, heartbeat_ms=250)
         # generous timeouts: on a loaded CI machine the simulation may lag real time
-        with SyncClient(dev.path, config=cfg, stale_ms=0, ack_timeout_ms=5000) as client:
+        with SyncClient(dev.path, config=cfg, ack_timeout_ms=5000) as client:
             assert client.info.cpu_hz == CPU_HZ
             run_frames(client, 60)
             assert wait_for(lambda: accounted(client) == 60, timeout_s=20)

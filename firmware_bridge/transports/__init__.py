@@ -56,6 +56,14 @@ class Transport(Protocol):
         """Send all of ``data``; raises DisconnectedError when the device is gone."""
         ...
 
+    def write_nowait(self, data) -> int:
+        """Write what the OS takes *now* without waiting; return the bytes written (0: buffer full).
+
+        The real-time pulse path (:meth:`firmware_bridge.hostlink.Link.write_pulse`);
+        raises DisconnectedError when the device is gone.
+        """
+        ...
+
     def read(self, timeout_s: float, max_bytes: int = 4096) -> bytes:
         """Wait up to ``timeout_s`` for bytes; return 1..max_bytes bytes, or b'' on timeout."""
         ...

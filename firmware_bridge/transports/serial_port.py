@@ -22,6 +22,8 @@ for low-latency mode, the default; FTDI's 16 ms latency timer drops to 1 ms),
 
 from __future__ import annotations
 
+import os
+import socket
 from urllib.parse import urlsplit
 
 import serial
@@ -145,6 +147,29 @@ class SerialTransport:
         except serial.SerialTimeoutException:
             raise DisconnectedError(f"write to {self.port!r} timed out after {self.write_timeout_s} s "
                                     "(device not draining)") from None
+        except (serial.SerialException, OSError) as exc:
+            raise DisconnectedError(f"write to {self.port!r} failed: {exc}") from None
+
+    def write_nowait(self, data) -> int:
+        """Write what the OS takes now; return the bytes written (0: its buffer is full). Never waits.
+
+        Ports and ptys: one ``os.write`` on pyserial's descriptor (opened
+        ``O_NONBLOCK``; ``EAGAIN`` -> 0); ``socket://``: one ``send`` with
+        ``MSG_DONTWAIT``; other pyserial handlers (``loop://``, ``rfc2217://``):
+        their own ``write``, bounded by ``write_timeout_s``. Raises DisconnectedError.
+        """
+        ser = self._port()
+        fd = getattr(ser, "fd", None)
+        try:
+            if fd is not None:
+                return os.write(fd, data)
+            sock = getattr(ser, "_socket", None)
+            if sock is not None:
+                return sock.send(data, socket.MSG_DONTWAIT)
+            ser.write(data)
+            return len(data)
+        except (BlockingIOError, serial.SerialTimeoutException):
+            return 0
         except (serial.SerialException, OSError) as exc:
             raise DisconnectedError(f"write to {self.port!r} failed: {exc}") from None
 

@@ -24,6 +24,16 @@ URL query keys (all optional)
 ``offset_us``, ``drift_ppm``, ``seed``
     device clock at boot, its rate error, the random seed.
 
+Threads
+-------
+The device and its link state are touched only under one lock, by the
+thread that reads (``read`` pumps the device) or writes with waiting
+(``write``). :meth:`SimTransport.write_nowait` and :meth:`SimTransport.on_present`
+-- the loop thread's calls -- take no lock: they append to a deque (atomic
+under the GIL) that the next pump takes up, and wake a waiting reader. The
+device's timestamps come from the recorded host times, never from when the
+pump ran, so a late pump does not move a simulated edge.
+
 The display seam
 ----------------
 The rig calls ``on_present(patch_on, host_ns)`` after each presented frame
@@ -89,8 +99,8 @@ class SimTransport:
     url : str
         ``sim://?key=value&...`` (module docstring).
     clock : object with ``now_ns()``, optional
-        Host monotonic clock (waits are in real time, so keep the default
-        except for deterministic single-threaded stepping).
+        Host monotonic clock (waits are in real time; a fake clock that a
+        test advances works as long as the test waits for the replies).
     """
 
     def __init__(self, url: str = "sim://", clock=None):
@@ -108,7 +118,10 @@ class SimTransport:
         dev_keys = ("slow_us", "rx_queue_frames", "display_latency_us", "display_jitter_us", "offset_us",
                     "drift_ppm", "seed")
         self.device = SimDevice(SimDeviceParams(**{k: p[k] for k in dev_keys if k in p}), self._clock.now_ns())
-        self._cond = threading.Condition()
+        self._cond = threading.Condition()  # guards the device and the link state
+        self._wake = _Wake()  # a reader waiting for output
+        self._written: deque[tuple[int, bytes]] = deque()  # (host ns, bytes) from write_nowait, lock-free
+        self._presents: deque[tuple[bool, int]] = deque()  # (patch_on, host ns) from on_present, lock-free
         self._inbound: deque[tuple[int, bytes]] = deque()
         self._outbound: deque[tuple[int, bytes]] = deque()
         self._last_in_ns = self._last_out_ns = 0
@@ -138,13 +151,17 @@ class SimTransport:
             self._open = False
             self._inbound.clear()
             self._outbound.clear()
+            self._written.clear()
             self._cond.notify_all()
+        self._wake.ring()
 
     def on_present(self, patch_on: bool, host_ns: int) -> None:
-        """Display seam: a frame with the photodiode patch ``patch_on`` was presented at ``host_ns``."""
-        with self._cond:
-            self.device.present(bool(patch_on), host_ns)
-            self._cond.notify_all()
+        """Display seam: a frame with the photodiode patch ``patch_on`` was presented at ``host_ns``.
+
+        Lock-free (the loop thread calls it): the next pump hands it to the device.
+        """
+        self._presents.append((bool(patch_on), host_ns))
+        self._wake.ring()
 
     def _check(self) -> None:
         if self._unplugged_until is not None:
@@ -173,24 +190,50 @@ class SimTransport:
     def _delay_ns(self) -> int:
         return self.latency_ns + (int(abs(self._rng.gauss(0.0, self.jitter_ns))) if self.jitter_ns else 0)
 
+    def _enqueue_in(self, t_ns: int, data: bytes) -> None:
+        self._last_in_ns = max(t_ns + self._delay_ns(), self._last_in_ns)
+        self._inbound.append((self._last_in_ns, self._damage(data)))
+
     def _pump(self, now: int) -> None:
-        """Deliver due bytes to the device and queue what it says (caller holds the lock)."""
-        while self._inbound and self._inbound[0][0] <= now:
-            due, data = self._inbound.popleft()
-            self.device.receive(data, due)
-        for emit_ns, wire in self.device.step(now):
-            self._last_out_ns = max(emit_ns + self._delay_ns(), self._last_out_ns)
-            self._outbound.append((self._last_out_ns, self._damage(wire)))
+        """Deliver due bytes to the device and queue what it says (caller holds the lock).
+
+        Bytes wait here while the device's buffer is full (USB-style flow
+        control), so a race between two writers never overruns the device.
+        """
+        while self._presents:
+            patch_on, host_ns = self._presents.popleft()
+            self.device.present(patch_on, host_ns)
+        while self._written:
+            self._enqueue_in(*self._written.popleft())
+        while True:
+            delivered = self._deliver(now)
+            for emit_ns, wire in self.device.step(now):
+                self._last_out_ns = max(emit_ns + self._delay_ns(), self._last_out_ns)
+                self._outbound.append((self._last_out_ns, self._damage(wire)))
+            if not delivered:
+                break
         if self.disconnect_after and self.device.rx_frames >= self.disconnect_after:
             self.disconnect_after = 0  # once
             self.unplug(now)
+        self._cond.notify_all()
+
+    def _deliver(self, now: int) -> bool:
+        delivered = False
+        while self._inbound and self._inbound[0][0] <= now:
+            due, data = self._inbound[0]
+            if self.device.rx_space() < max(1, data.count(0)):
+                break
+            self._inbound.popleft()
+            self.device.receive(data, due)
+            delivered = True
+        return delivered
 
     def inject(self, wire: bytes) -> None:
         """Fault injection: the device sends these raw bytes to the host now (after the link latency)."""
         with self._cond:
             self._last_out_ns = max(self._clock.now_ns() + self._delay_ns(), self._last_out_ns)
             self._outbound.append((self._last_out_ns, bytes(wire)))
-            self._cond.notify_all()
+        self._wake.ring()
 
     def unplug(self, now: int | None = None) -> None:
         """Pull the cable now: I/O raises DisconnectedError until ``reconnect_ms`` have passed."""
@@ -200,17 +243,33 @@ class SimTransport:
             self.faults.disconnects += 1
             self._inbound.clear()
             self._outbound.clear()
+            self._written.clear()
             self._cond.notify_all()
+        self._wake.ring()
 
-    def _wait(self, until_ns: int, now: int) -> None:
+    def _next_event_ns(self, until_ns: int) -> int:
         nxt = min(until_ns, self.device.next_deadline_ns())
-        if self._inbound:
+        if self._inbound and self.device.rx_space() > 0:  # held bytes wait for the device's next step
             nxt = min(nxt, self._inbound[0][0])
         if self._outbound:
             nxt = min(nxt, self._outbound[0][0])
-        self._cond.wait(max(nxt - now, 20_000) / 1e9)
+        return nxt
+
+    def _space(self) -> int:
+        return self.device.rx_space() - len(self._inbound) - len(self._written)
+
+    def write_nowait(self, data) -> int:
+        """Hand ``data`` to the device now if it has room (else 0); lock-free, never waits."""
+        if self._unplugged_until is not None or not self._open:
+            self._check()
+        if self._space() <= 0:
+            return 0
+        self._written.append((self._clock.now_ns(), bytes(data)))
+        self._wake.ring()
+        return len(data)
 
     def write(self, data: bytes) -> None:
+        """Send all of ``data``, waiting up to 1 s while the device's buffer is full (USB flow control)."""
         with self._cond:
             self._check()
             deadline = self._clock.now_ns() + 1_000_000_000
@@ -218,19 +277,18 @@ class SimTransport:
                 now = self._clock.now_ns()
                 self._pump(now)
                 self._check()
-                if self.device.rx_space() - len(self._inbound) > 0:
+                if self._space() > 0:
                     break
                 if now >= deadline:
                     raise DisconnectedError(f"{self.url}: device did not accept data for 1 s")
-                self._wait(deadline, now)
-            self._last_in_ns = max(now + self._delay_ns(), self._last_in_ns)
-            self._inbound.append((self._last_in_ns, self._damage(bytes(data))))
-            self._cond.notify_all()
+                self._cond.wait(max(self._next_event_ns(deadline) - now, 20_000) / 1e9)
+            self._enqueue_in(now, bytes(data))
+        self._wake.ring()
 
     def read(self, timeout_s: float, max_bytes: int = 4096) -> bytes:
-        with self._cond:
-            deadline = self._clock.now_ns() + int(timeout_s * 1e9)
-            while True:
+        deadline = self._clock.now_ns() + int(timeout_s * 1e9)
+        while True:
+            with self._cond:
                 self._check()
                 now = self._clock.now_ns()
                 self._pump(now)
@@ -238,7 +296,8 @@ class SimTransport:
                     return self._take(now, max_bytes)
                 if now >= deadline:
                     return b""
-                self._wait(deadline, now)
+                wait_ns = max(self._next_event_ns(deadline) - now, 20_000)
+            self._wake.wait(wait_ns / 1e9)
 
     def _take(self, now: int, max_bytes: int) -> bytes:
         out = bytearray()
@@ -250,3 +309,24 @@ class SimTransport:
                 data = data[:room]
             out += data
         return bytes(out)
+
+
+class _Wake:
+    """Wakes one waiting reader without a shared lock: ``ring`` is one lock release.
+
+    Rings before a ``wait`` are merged; ``wait`` returns True when rung, False on timeout.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._lock.acquire()
+
+    def ring(self) -> None:
+        if self._lock.locked():
+            try:
+                self._lock.release()
+            except RuntimeError:
+                pass  # another thread rang it in between
+
+    def wait(self, timeout_s: float) -> bool:
+        return self._lock.acquire(timeout=max(timeout_s, 0.0))

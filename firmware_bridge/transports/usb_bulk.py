@@ -21,6 +21,8 @@ import usb.util
 
 from firmware_bridge.transports import DisconnectedError, TransportError, query_params
 
+#: timeout of :meth:`UsbTransport.write_nowait`, ms
+NOWAIT_TIMEOUT_MS = 1
 _URL_RE = re.compile(r"^usb://(?P<vid>[0-9a-fA-F]{1,4}):(?P<pid>[0-9a-fA-F]{1,4})(?:/(?P<serial>[^?]+))?")
 
 
@@ -137,6 +139,21 @@ class UsbTransport:
             self._dev.write(self._ep_out.bEndpointAddress, data, self.write_timeout_ms)
         except usb.core.USBTimeoutError:
             raise DisconnectedError(f"{self.url}: bulk write timed out after {self.write_timeout_ms} ms") from None
+        except usb.core.USBError as exc:
+            raise self._lost("bulk write", exc) from None
+
+    def write_nowait(self, data) -> int:
+        """One bulk OUT transfer with a 1 ms timeout (pyusb's shortest; 0 means wait forever).
+
+        Returns the bytes written, 0 when the device did not take them in time (a
+        PULSE frame fits one packet, so it goes whole or not at all). Raises DisconnectedError.
+        """
+        if self._dev is None:
+            raise DisconnectedError(f"{self.url} is not open")
+        try:
+            return self._dev.write(self._ep_out.bEndpointAddress, data, NOWAIT_TIMEOUT_MS)
+        except usb.core.USBTimeoutError:
+            return 0
         except usb.core.USBError as exc:
             raise self._lost("bulk write", exc) from None
 

@@ -11,6 +11,10 @@
  *   --device-id N              INFO.device_id (default 0x56504731)
  *   --clock-offset-us N        device clock at start (default 0; try 4294000000
  *                              to cross the 32-bit wrap after ~16 min)
+ *   --monotonic-clock          device clock = CLOCK_MONOTONIC in us (low 32 bits)
+ *                              plus the offset, instead of time since start: its
+ *                              ACK and edge times then read as host monotonic time
+ *                              (benchmarks/bridge_pty.py measures pulse -> edge so)
  *   --seed N                   jitter seed
  */
 #define _XOPEN_SOURCE 700
@@ -33,6 +37,7 @@
 static volatile sig_atomic_t g_stop;
 static uint64_t g_boot_us;
 static uint32_t g_offset_us;
+static int g_monotonic_clock;
 
 static uint64_t monotonic_us(void)
 {
@@ -56,7 +61,7 @@ static int usage(const char *prog)
 {
     fprintf(stderr,
             "usage: %s [--photodiode-latency-us N] [--photodiode-jitter-us J] [--edges FILE]\n"
-            "          [--device-id N] [--clock-offset-us N] [--seed N]\n",
+            "          [--device-id N] [--clock-offset-us N] [--monotonic-clock] [--seed N]\n",
             prog);
     return 2;
 }
@@ -66,6 +71,10 @@ static int parse_args(int argc, char **argv, sim_params_t *p)
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : 0;
+        if (!strcmp(a, "--monotonic-clock")) {
+            g_monotonic_clock = 1;
+            continue;
+        }
         if (!v)
             return usage(argv[0]);
         if (!strcmp(a, "--photodiode-latency-us"))
@@ -158,7 +167,7 @@ int main(int argc, char **argv)
     int rc = parse_args(argc, argv, &p);
     if (rc)
         return rc;
-    g_boot_us = monotonic_us();
+    g_boot_us = g_monotonic_clock ? 0u : monotonic_us();
     sim_init(&p, host_clock_us);
     int slave = -1;
     char path[128];
