@@ -15,12 +15,27 @@ For each target it reports, in µs:
 - ``ping_rtt``: PING written -> PONG decoded on the host (h3 - h0, device
   turnaround included), ``--pings`` exchanges 2 ms apart;
 - ``pulse_ack``: ``send_pulse`` -> its ACK decoded by the reader thread
-  (enqueue, writer thread, link, device, link, reader), ``--pulses`` pulses
-  at 120 Hz.
+  (write, link, device, link, reader), ``--pulses`` pulses at 120 Hz.
+
+``pulse_to_edge`` (the frame-locked pulse, issue 13 item 4): the C
+firmware's host build on a pty with ``--monotonic-clock`` (its device clock
+*is* CLOCK_MONOTONIC, so its own edge log reads as host time, exactly), a
+``SCHED_FIFO`` thread (``--fifo``) that at each 120 Hz deadline takes a
+"present" timestamp and calls ``send_pulse`` at once, as the rig loop will;
+``--edge-frames`` frames. Reported in µs (``median_us``, ``p99_us``,
+``p99_9_us``, ``max_us``): leading edge (edge log) minus the present
+timestamp; ``pulse_to_edge_ack``: the same edge from its ACK mapped by the
+clock sync; ``send_pulse_call``: how long the call took in the loop thread;
+``statuses``: each immediate outcome; ``pty_one_way``: the bare pty under
+the same load (a FIFO thread writes, a reader process with the device's
+priority wakes), the kernel's share. ``--load N`` runs N ``yes > /dev/null``
+burners meanwhile, ``--sync-fifo`` / ``--device-fifo`` give the reader
+thread / the host-build process SCHED_FIFO priorities (0 = SCHED_OTHER). The
+load average is reported with the figures.
 
 and, once, the CPU time of ``send_pulse`` in the calling (loop) thread, from
 ``time.thread_time_ns`` over ``--calls`` calls: with a connected device
-(writer draining) and with no device (every call drops the oldest entry).
+and with no device (every call returns ``NO_DEVICE``).
 The machine is shared: compare figures within one run.
 """
 
@@ -29,6 +44,7 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -38,15 +54,26 @@ import numpy as np
 from firmware_bridge import messages as m
 from firmware_bridge.codec import FrameError, decode_frame
 from firmware_bridge.host import SyncClient
+from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.simserve import PtyDeviceServer
 from firmware_bridge.transports.sim import SimTransport
 from vpigeon.cliutil import ArgumentParser
+
+from benchmarks.bridge_edge import print_edges, pulse_to_edge
+
+
 
 def _parser(prog: str) -> argparse.ArgumentParser:
     p = ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     p.add_argument("--pings", type=int, default=500)
     p.add_argument("--pulses", type=int, default=240)
     p.add_argument("--calls", type=int, default=100_000)
+    p.add_argument("--edge-frames", type=int, default=2400, help="frames of the pulse -> edge run (0: skip it)")
+    p.add_argument("--load", type=int, default=0, help="`yes > /dev/null` burners during the pulse -> edge run")
+    p.add_argument("--fifo", type=int, default=50, help="SCHED_FIFO priority of the pulsing thread (0: none)")
+    p.add_argument("--sync-fifo", type=int, default=0, help="SCHED_FIFO priority of the reader thread (0: none)")
+    p.add_argument("--device-fifo", type=int, default=0, help="SCHED_FIFO priority of the host build (0: none)")
+    p.add_argument("--switch-interval-s", type=float, default=0.0005, help="sys.setswitchinterval while pulsing")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     return p
 
@@ -61,7 +88,7 @@ def _stats_us(values_ns: list[int]) -> dict:
 
 def measure_link(url_or_transport, pings: int, pulses: int) -> dict:
     """Round trips over one connected device."""
-    with SyncClient(url_or_transport, ping_interval_s=3600, stale_ms=0) as client:
+    with SyncClient(url_or_transport, ping_interval_s=3600) as client:
         samples = client.ping(pings, interval_s=0.002)
         rtt_ns = [s.h3_ns - s.h0_ns for s in samples]
         sent_ns = {}
@@ -70,7 +97,7 @@ def measure_link(url_or_transport, pings: int, pulses: int) -> dict:
             client.send_pulse(i)
             time.sleep(1 / 120)
         deadline = time.monotonic() + 2
-        while client.acks.acked < pulses and time.monotonic() < deadline:
+        while client.counters()["acked"] < pulses and time.monotonic() < deadline:
             time.sleep(0.01)
         acks = client.drain_acks()
     return {"ping_rtt_us": _stats_us(rtt_ns),
@@ -79,18 +106,27 @@ def measure_link(url_or_transport, pings: int, pulses: int) -> dict:
 
 
 def send_pulse_cpu_ns(calls: int, connected: bool) -> float:
-    """Mean thread CPU ns per ``send_pulse`` call in this thread."""
-    tr = SimTransport("sim://?reconnect_ms=3600000")
+    """Mean thread CPU ns per ``send_pulse`` call in this thread (connected: every call SENT)."""
+    tr = SimTransport("sim://?reconnect_ms=3600000&rx_queue_frames=128")
     if not connected:
         tr.unplug()
-    client = SyncClient(tr, stale_ms=0).open(wait=connected)
+    client = SyncClient(tr, ping_interval_s=3600).open(wait=connected)
+    want = PulseStatus.SENT if connected else PulseStatus.NO_DEVICE
     try:
-        for i in range(1000):  # warm up
-            client.send_pulse(i)
-        t0 = time.thread_time_ns()
-        for i in range(calls):
-            client.send_pulse(i)
-        return (time.thread_time_ns() - t0) / calls
+        cpu_ns, done = 0, 0
+        while done < calls + 1000:  # the first 1000: warm-up
+            batch = min(100, calls + 1000 - done)
+            t0 = time.thread_time_ns()
+            for i in range(done, done + batch):
+                client.send_pulse(i)
+            if done >= 1000:
+                cpu_ns += time.thread_time_ns() - t0
+            done += batch
+            deadline = time.monotonic() + 5
+            while connected and client.counters()["pending_acks"] and time.monotonic() < deadline:
+                time.sleep(0.001)  # the device answers the batch (not timed)
+        assert client.counters()["pulses_" + want.name.lower()] == calls + 1000, client.counters()
+        return cpu_ns / calls
     finally:
         client.close()
 
@@ -177,7 +213,7 @@ def run(pings: int, pulses: int, calls: int) -> dict:
         out["targets"]["sim-pty"] = {"url": server.path, **measure_link(server.path, pings, pulses)}
     out["targets"]["sim"] = {"url": "sim://", **measure_link("sim://", pings, pulses)}
     out["send_pulse_cpu_ns"] = {"connected": send_pulse_cpu_ns(calls, True),
-                                "no_device_dropping": send_pulse_cpu_ns(calls, False), "calls": calls}
+                                "no_device": send_pulse_cpu_ns(calls, False), "calls": calls}
     return out
 
 
@@ -199,12 +235,16 @@ def _print_table(res: dict) -> None:
                       f"{s['max']:9.1f}   (simulated time, AVR UART in -> out)")
     c = res["send_pulse_cpu_ns"]
     print(f"send_pulse CPU per call (thread_time, {c['calls']} calls): connected {c['connected'] / 1e3:.2f} us, "
-          f"no device (drop-oldest) {c['no_device_dropping'] / 1e3:.2f} us")
+          f"no device {c['no_device'] / 1e3:.2f} us")
+    print_edges(res)
 
 
 def main(argv: list[str]) -> int:
     args = _parser(argv[0] if argv else "bridge_pty").parse_args(argv[1:])
     res = run(args.pings, args.pulses, args.calls)
+    if args.edge_frames:
+        res.update(pulse_to_edge(args.edge_frames, args.load, args.fifo, args.sync_fifo, args.device_fifo,
+                                 args.switch_interval_s))
     print(json.dumps(res, indent=2)) if args.json else _print_table(res)
     return 0
 

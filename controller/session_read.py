@@ -162,15 +162,9 @@ def summarize(path) -> dict:
 
 
 def _pulse_status_counts(codes: np.ndarray) -> dict:
-    """Per-frame pulse outcomes by name (``firmware_bridge.pulses.PulseStatus`` where it exists)."""
+    """Per-frame pulse outcomes by name (``firmware_bridge.pulses.PulseStatus``), asked-for pulses only."""
+    from firmware_bridge.pulses import PulseStatus
     from controller.records import PULSE_NOT_ASKED
-    try:
-        from firmware_bridge.pulses import PulseStatus
-    except ImportError:  # older bridge: codes by number
-        PulseStatus = None
-    if PulseStatus is None:
-        values, counts = np.unique(codes[codes != PULSE_NOT_ASKED], return_counts=True)
-        return {str(int(v)): int(c) for v, c in zip(values, counts)}
     return _counts(codes, PulseStatus, skip=(PULSE_NOT_ASKED,))
 
 

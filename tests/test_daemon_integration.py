@@ -28,7 +28,10 @@ STALL_MS = 400
 def daemon_session(tmp_path_factory, rig_bundle):
     require_egl()
     tmp = tmp_path_factory.mktemp("daemon")
-    cfg = write_config(tmp, rig_bundle)
+    # the deployed real-time layout (install-systemd writes fifo_priority = 50): on a loaded 2-core
+    # machine, SCHED_OTHER rasteriser threads can miss every deadline; where the OS refuses
+    # SCHED_FIFO the daemon warns and runs without it
+    cfg = write_config(tmp, rig_bundle, extra="[realtime]\nfifo_priority = 50\n")
     from model_export import container
     from model_export.synth import synthesize
     trial = tmp / "trial.npz"
