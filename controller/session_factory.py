@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.arena import Arena
+from controller.commands import check_arg, session_file
 from controller.config import RigConfig
 from controller.loop import SessionRun
 from controller.modes import ContentEngine
@@ -67,19 +68,21 @@ class SessionFactory:
         self.order = int(model.order)
 
     def resolve_mode(self, args: dict):
-        """``(mode, seed, trial)`` from a start/mode request, validated."""
-        mode = args.get("mode", self.cfg.session.mode)
-        if mode not in ("generate", "playback", "hold", "blank"):
-            raise ConfigError(f"mode {mode!r} is not one of generate, playback, hold, blank",
-                              hint="use e.g. `vpigeon ctl mode generate --seed 7`")
-        seed = int(args.get("seed", self.cfg.session.seed))
+        """``(mode, seed, trial)`` from a start/mode request, validated.
+
+        Raises only :class:`VPigeonError` subclasses: ``CommandError`` for a bad
+        mode or seed, ``ConfigError`` for a missing or mismatched trial, the
+        trial loader's ``DataFormatError`` for an unreadable trial file.
+        """
+        mode = check_arg("mode", "mode", args.get("mode", self.cfg.session.mode))
+        seed = check_arg("mode", "seed", args.get("seed", self.cfg.session.seed))
         trial = None
         if mode == "playback":
             path = args.get("trial") or self.cfg.session.trial
             if not path:
                 raise ConfigError("playback needs a trial (session.trial or --trial FILE)",
                                   hint="pass --trial FILE.npz (convert BVH/C3D with `vpigeon convert`)")
-            trial = load_trial(path)
+            trial = load_trial(check_arg("mode", "trial", str(path)))
             if abs(trial.fps - self.model_fps) > 1e-6:
                 raise ConfigError(f"{path}: trial fps {trial.fps:g} differs from the model's "
                                   f"{self.model_fps:g}", hint="resample it with `vpigeon convert "
@@ -117,7 +120,7 @@ class SessionFactory:
     def _open_log(self, args, mode, seed, schedule, ring):
         from controller.session_log import SessionLog
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-        path = Path(args.get("path") or self.cfg.session.log_dir / f"session-{stamp}.sqlite")
+        path = session_file(self.cfg.session.log_dir, args.get("path"), f"session-{stamp}.sqlite")
         meta = {"format": "vpigeon-session", "version": 1, "config": self.cfg.as_dict(),
                 "bundle": str(self.cfg.model.bundle), "bundle_hashes": bundle_hashes(self.cfg.model.bundle),
                 "seed": seed, "mode": mode, "calibration": self.calibration, "versions": versions(),
