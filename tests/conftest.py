@@ -76,3 +76,17 @@ def run_xvfb(screen: str = "640x480x24"):
 @pytest.fixture
 def sample_bvh() -> Path:
     return SAMPLE_BVH
+
+
+@pytest.fixture(scope="session")
+def rig_bundle(tmp_path_factory) -> Path:
+    """A small 2-layer CRBM (16/20 hidden) exported by the real exporter, for the RuntimeModel.
+
+    Small so that the timing-sensitive daemon tests hold on a loaded 2-core CI
+    machine; the bundled paper-size default is tested in test_daemon_default_bundle.py.
+    """
+    from model_export.export import export_model
+    from helpers.models import random_model
+    out = tmp_path_factory.mktemp("bundle") / "b"
+    export_model(random_model(seed=5, scale1=0.05), out, weights="float32")
+    return out

@@ -17,8 +17,7 @@ from firmware_bridge.host import SyncClient
 from vpigeon import cli
 from vpigeon.errors import DeviceError
 
-from test_bridge_firmware_host import build_fw_host
-from test_bridge_usb import FakeBackend, FakeUsbDevice
+from helpers.bridge import FakeBackend, FakeUsbDevice, build_fw_host
 
 
 def test_device_is_registered_in_the_cli():

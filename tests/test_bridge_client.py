@@ -10,32 +10,8 @@ from controller.interfaces import SyncDevice, SyncEventSource
 from firmware_bridge import messages as m
 from firmware_bridge.host import SyncClient
 from firmware_bridge.transports.sim import SimTransport
+from helpers.bridge import accounted, run_frames, wait_for
 from vpigeon.errors import DeviceError
-
-
-def wait_for(cond, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not cond() and time.monotonic() < deadline:
-        time.sleep(0.005)
-    return bool(cond())
-
-
-def run_frames(client, n: int, period_s: float = 1 / 120, first: int = 0, photodiode: bool = False) -> list[int]:
-    """Send ``n`` pulses at ``period_s`` like the rig loop; return the present times (ns)."""
-    presents = []
-    for i in range(first, first + n):
-        t = time.monotonic_ns()
-        client.send_pulse(i)
-        if photodiode:
-            client.on_present(i % 2 == 0, t)
-            presents.append(t)
-        time.sleep(period_s)
-    return presents
-
-
-def accounted(client) -> int:
-    c = client.counters()
-    return c["acked"] + sum(v for k, v in c.items() if k.startswith("missing_"))
 
 
 def test_client_implements_the_rig_protocols():

@@ -11,7 +11,7 @@ from firmware_bridge.host import SyncClient
 from firmware_bridge.simserve import PtyDeviceServer
 from firmware_bridge.transports.sim import SimTransport
 
-from test_bridge_client import accounted, run_frames, wait_for
+from helpers.bridge import accounted, run_frames, wait_for
 
 
 def test_corrupted_dropped_duplicated_bytes_are_counted_and_survived():

@@ -6,32 +6,15 @@ and skips locally / fails in CI when the C toolchain is missing.
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
 
-from conftest import require, require_program
 from firmware_bridge import messages as m
 from firmware_bridge.host import SyncClient
 
-from test_bridge_client import accounted, run_frames, wait_for
-
-FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
-FW_HOST = FW_DIR / "build" / "vpigeon-fw-host"
-
-
-def build_fw_host() -> Path:
-    """``make host`` (incremental); skip locally / fail in CI without a C toolchain."""
-    require_program("make", "apt-get install -y make")
-    require("a C compiler (cc)", shutil.which("cc") is not None or shutil.which("gcc") is not None,
-            "apt-get install -y gcc")
-    build = subprocess.run(["make", "-C", str(FW_DIR), "host"], capture_output=True, text=True, timeout=120)
-    assert build.returncode == 0, build.stdout + build.stderr
-    assert FW_HOST.exists()
-    return FW_HOST
-
+from helpers.bridge import accounted, build_fw_host, run_frames, wait_for
 
 @pytest.fixture(scope="module")
 def fw_host_binary() -> Path:

@@ -10,10 +10,7 @@ a wedged device.
 
 from __future__ import annotations
 
-import array
-import errno
 import time
-from types import SimpleNamespace
 
 import pytest
 import usb.backend
@@ -23,135 +20,9 @@ from firmware_bridge import messages as m
 from firmware_bridge.codec import FrameDecoder
 from firmware_bridge.host import SyncClient
 from firmware_bridge.transports import DisconnectedError, TransportError, open_transport
-from firmware_bridge.transports.sim import SimTransport
 from firmware_bridge.transports.usb_bulk import parse_usb_url
 
-VID, PID = 0x16C0, 0x05DC
-
-
-def _endpoint(address: int, attributes: int = 0x02) -> SimpleNamespace:
-    return SimpleNamespace(bLength=7, bDescriptorType=5, bEndpointAddress=address, bmAttributes=attributes,
-                           wMaxPacketSize=64, bInterval=0, bRefresh=0, bSynchAddress=0, extra_descriptors=[])
-
-
-class FakeUsbDevice:
-    """One enumerated USB device: descriptors, state, and a simulated sync device behind its endpoints."""
-
-    def __init__(self, serial: str, address: int, sim_url: str = "sim://", endpoints=None):
-        self.desc = SimpleNamespace(
-            bLength=18, bDescriptorType=1, bcdUSB=0x0200, bDeviceClass=0xFF, bDeviceSubClass=0, bDeviceProtocol=0,
-            bMaxPacketSize0=64, idVendor=VID, idProduct=PID, bcdDevice=0x0100, iManufacturer=1, iProduct=2,
-            iSerialNumber=3, bNumConfigurations=1, address=address, bus=1, port_number=address, port_numbers=(address,),
-            speed=3)
-        self.config = SimpleNamespace(bLength=9, bDescriptorType=2, wTotalLength=32, bNumInterfaces=1,
-                                      bConfigurationValue=1, iConfiguration=0, bmAttributes=0x80, bMaxPower=50,
-                                      extra_descriptors=[])
-        self.endpoints = endpoints if endpoints is not None else [_endpoint(0x01), _endpoint(0x81)]
-        self.interface = SimpleNamespace(bLength=9, bDescriptorType=4, bInterfaceNumber=0, bAlternateSetting=0,
-                                         bNumEndpoints=len(self.endpoints), bInterfaceClass=0xFF,
-                                         bInterfaceSubClass=0, bInterfaceProtocol=0, iInterface=0,
-                                         extra_descriptors=[])
-        self.strings = {1: "vpigeon", 2: "sync device", 3: serial}
-        self.sim = SimTransport(sim_url)
-        self.present, self.kernel_driver, self.wedged = True, True, False
-        self.active_config, self.claimed, self.resets, self.opens = 0, set(), 0, 0
-
-
-class FakeBackend(usb.backend.IBackend):
-    def __init__(self, *devices: FakeUsbDevice):
-        self.devices = list(devices)
-
-    def _check(self, handle) -> FakeUsbDevice:
-        if not handle.present:
-            raise usb.core.USBError("No such device (it may have been disconnected)", -4, errno.ENODEV)
-        return handle
-
-    def enumerate_devices(self):
-        return [d for d in self.devices if d.present]
-
-    def get_device_descriptor(self, dev):
-        return dev.desc
-
-    def get_configuration_descriptor(self, dev, config):
-        if config != 0:
-            raise IndexError(config)
-        return dev.config
-
-    def get_interface_descriptor(self, dev, intf, alt, config):
-        if (intf, alt, config) != (0, 0, 0):
-            raise IndexError((intf, alt))
-        return dev.interface
-
-    def get_endpoint_descriptor(self, dev, ep, intf, alt, config):
-        return dev.endpoints[ep]
-
-    def open_device(self, dev):
-        self._check(dev)
-        dev.opens += 1
-        if not dev.sim.is_open:
-            dev.sim.open()
-        return dev  # the handle is the device itself
-
-    def close_device(self, dev_handle):
-        pass
-
-    def set_configuration(self, dev_handle, config_value):
-        self._check(dev_handle).active_config = config_value
-
-    def get_configuration(self, dev_handle):
-        return self._check(dev_handle).active_config
-
-    def claim_interface(self, dev_handle, intf):
-        self._check(dev_handle).claimed.add(intf)
-
-    def release_interface(self, dev_handle, intf):
-        dev_handle.claimed.discard(intf)
-
-    def is_kernel_driver_active(self, dev_handle, intf):
-        return self._check(dev_handle).kernel_driver
-
-    def detach_kernel_driver(self, dev_handle, intf):
-        self._check(dev_handle).kernel_driver = False
-
-    def bulk_write(self, dev_handle, ep, intf, data, timeout):
-        dev = self._check(dev_handle)
-        assert ep == 0x01 and intf == 0 and intf in dev.claimed
-        if not dev.wedged:
-            dev.sim.write(bytes(data))
-        return len(data)
-
-    def bulk_read(self, dev_handle, ep, intf, buff, timeout):
-        dev = self._check(dev_handle)
-        assert ep == 0x81 and intf in dev.claimed
-        got = b"" if dev.wedged else dev.sim.read(timeout / 1000, len(buff))
-        if not got:
-            if dev.wedged:
-                time.sleep(timeout / 1000)
-            raise usb.core.USBTimeoutError("Operation timed out", -7, errno.ETIMEDOUT)
-        buff[: len(got)] = array.array("B", got)
-        return len(got)
-
-    def ctrl_transfer(self, dev_handle, bmRequestType, bRequest, wValue, wIndex, data, timeout):
-        dev = self._check(dev_handle)
-        assert bmRequestType == 0x80 and bRequest == 6 and wValue >> 8 == 3  # GET_DESCRIPTOR(STRING)
-        index = wValue & 0xFF
-        if index == 0:
-            payload = bytes((4, 3, 0x09, 0x04))  # LANGID en-US
-        else:
-            text = dev.strings[index].encode("utf-16-le")
-            payload = bytes((2 + len(text), 3)) + text
-        n = min(len(data), len(payload))
-        data[:n] = array.array("B", payload[:n])
-        return n
-
-    def reset_device(self, dev_handle):
-        dev = self._check(dev_handle)
-        dev.resets += 1
-        dev.wedged = False
-        dev.sim.device.reboot(time.monotonic_ns())
-
-    def clear_halt(self, dev_handle, ep):
-        pass
+from helpers.bridge import PID, VID, FakeBackend, FakeUsbDevice, _endpoint  # noqa: F401
 
 
 def read_one(tr, timeout_s: float = 3.0):

@@ -20,7 +20,7 @@ from model_export.crbm import dynamic_biases, free_energy
 from model_export.fillin import free_energy_fill
 from model_export.params import CRBMParams
 from model_export.synth import synthesize
-from test_onnx_fillin import FE_TOL
+from helpers.models import FE_TOL
 
 DEFAULT = Path(__file__).resolve().parents[1] / "controller" / "default_bundle"
 

@@ -11,7 +11,7 @@ from controller.bundle import load_bundle
 from controller.runtime_model import RuntimeModel
 from model_export.export import export_model
 from model_export.params import save_model
-from test_onnx_parity import random_model
+from helpers.models import random_model
 from vpigeon import cli
 from vpigeon.errors import BundleError
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from calibration.calfile import load_for_display
-from test_calibration_geometry import require_egl
+from conftest import require_egl
 from vpigeon import cli
 
 EXAMPLE_CSV = Path(__file__).resolve().parents[1] / "docs" / "example-gamma.csv"

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from calibration.gamma import fit_channel, gamma_model, inverse_lut
 from calibration.gamma_csv import GammaCalibration, fit_measurements, read_measurements
-from test_calibration_geometry import require_egl
+from conftest import require_egl
 from vpigeon.errors import CalibrationError
 
 EXAMPLE_CSV = Path(__file__).resolve().parents[1] / "docs" / "example-gamma.csv"

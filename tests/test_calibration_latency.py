@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from calibration.latency import FlashPlan, LatencyRecording, analyse_recording, flash_pattern, record_flashes
 from calibration.latency_result import LatencyCalibration
 from calibration.robust import robust_stats
-from test_calibration_geometry import require_egl
+from conftest import require_egl
 from vpigeon.errors import CalibrationError
 
 REFRESH_HZ = 120.0

@@ -10,7 +10,7 @@ import pytest
 from calibration.calfile import geometry_section, load_for_display, update_section
 from calibration.gamma_csv import fit_measurements, read_measurements
 from calibration.geometry import DisplayGeometry, pixels_per_mm, project_to_pixels
-from test_calibration_geometry import require_egl
+from conftest import require_egl
 
 EXAMPLE_CSV = Path(__file__).resolve().parents[1] / "docs" / "example-gamma.csv"
 RES = (640, 360)

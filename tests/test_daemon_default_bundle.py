@@ -9,7 +9,8 @@ from controller.config import DEFAULT_BUNDLE
 from controller.daemon import Daemon
 from controller.replay import replay
 from controller.session_read import read_frames, read_meta
-from test_daemon_helpers import require_egl, write_config
+from conftest import require_egl
+from helpers.daemon import write_config
 
 
 @pytest.mark.skipif(not (DEFAULT_BUNDLE / "bundle.json").is_file(),

@@ -7,7 +7,8 @@ import pytest
 from controller import config
 from controller.daemon import Daemon
 from controller.session_read import read_events, read_meta, summarize
-from test_daemon_helpers import require_egl, rig_bundle, write_config  # noqa: F401
+from conftest import require_egl
+from helpers.daemon import write_config
 from vpigeon.errors import CalibrationError, DeviceError
 
 

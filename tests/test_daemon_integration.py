@@ -18,8 +18,8 @@ from controller.cli_ctl import main as ctl_main
 from controller.control import request
 from controller.replay import replay
 from controller.session_read import read_events, read_frames, read_meta, summarize
-from test_daemon_helpers import (NotifyListener, require_egl, rig_bundle, start_daemon, stop_daemon,  # noqa: F401
-                                 wait_frames, wait_socket, write_config)
+from conftest import require_egl
+from helpers.daemon import NotifyListener, start_daemon, stop_daemon, wait_frames, wait_socket, write_config
 
 STALL_MS = 400
 

@@ -5,7 +5,7 @@ import uuid
 
 from controller import realtime
 from controller.sdnotify import SdNotifier
-from test_daemon_helpers import NotifyListener
+from helpers.daemon import NotifyListener
 
 
 def _drain(listener, n, timeout_s=5.0):

@@ -10,7 +10,7 @@ import pytest
 
 from conftest import run_xvfb
 from controller.session_read import read_frames, read_meta
-from test_daemon_helpers import ROOT, rig_bundle, write_config  # noqa: F401
+from helpers.daemon import ROOT, write_config
 
 
 @pytest.fixture(scope="module")

@@ -246,7 +246,7 @@ def test_sync_client_drives_the_simulated_avr_at_120hz(simavr_binary, tmp_path):
     """The host library (SyncClient) against the real firmware: every frame ACKed,
     each ACK time the leading edge the timer made, in simulated cycles."""
     from firmware_bridge.host import SyncClient
-    from test_bridge_client import accounted, run_frames, wait_for
+    from helpers.bridge import accounted, run_frames, wait_for
 
     dev = SimAvrDevice(simavr_binary, tmp_path)
     dev.port.close()  # SyncClient opens the pty itself

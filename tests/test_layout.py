@@ -40,3 +40,18 @@ def test_controller_never_imports_model_export():
 
 def test_version_string():
     assert vpigeon.__version__.count(".") == 2
+
+
+def test_tests_share_helpers_through_conftest_or_helpers_never_other_test_modules():
+    """A test module imports conftest or tests/helpers/, never another test_*.py module."""
+    import ast
+    from pathlib import Path
+
+    tests = Path(__file__).parent
+    offenders = []
+    for path in sorted(tests.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{path.relative_to(tests)}: {n}" for n in names if n.split(".")[0].startswith("test_")]
+    assert not offenders, offenders

@@ -4,8 +4,7 @@ import gc
 import tracemalloc
 
 from controller.clock import FakeClock
-from test_daemon_helpers import rig_bundle  # noqa: F401
-from test_loop_helpers import make_rig
+from helpers.loop import make_rig
 
 
 def _growth_bytes(loop, clock, warm_slots=300, measured_slots=1200, windows=3):
@@ -65,7 +64,7 @@ def test_loop_on_the_real_model_and_headless_target_allocates_nothing(rig_bundle
     from controller.render.headless import HeadlessTarget
     from controller.render.scene import RenderSettings
     from controller.runtime_model import RuntimeModel
-    from test_daemon_helpers import require_egl
+    from conftest import require_egl
     require_egl()
     clock = FakeClock()
     loop, runs, _, device, clock = make_rig(model=RuntimeModel.load(rig_bundle), clock=clock)

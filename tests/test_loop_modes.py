@@ -7,8 +7,8 @@ import pytest
 
 from controller.records import COL_DROPPED, COL_MODE, MODE_CODES
 from controller.trial import load_trial
-from test_daemon_helpers import rig_bundle  # noqa: F401
-from test_loop_helpers import make_rig, ring_rows
+from controller.interfaces import FrameModel, RenderTarget, SyncDevice
+from helpers.loop import RecordingDevice, RecordingTarget, WalkModel, make_rig, ring_rows
 from vpigeon.errors import ConfigError, DataFormatError
 
 
@@ -133,3 +133,11 @@ def test_playback_fills_missing_feet_online_with_the_real_model(tmp_path, rig_bu
     known = trial.known[:200]
     assert np.array_equal(pose[known], trial.frames[:200][known])  # observed dims pass through
     assert np.all(np.isfinite(pose)) and np.any(pose[~known] != 0)  # missing dims are filled in
+
+
+def test_fixtures_implement_the_protocols():
+    from controller.clock import FakeClock
+    clock = FakeClock()
+    assert isinstance(WalkModel(), FrameModel)
+    assert isinstance(RecordingTarget(clock), RenderTarget)
+    assert isinstance(RecordingDevice(), SyncDevice)

@@ -3,7 +3,7 @@
 import numpy as np
 
 from controller.records import COL_DROPPED, COL_FRAME, COL_PRESENTED, COL_SCHEDULED, COL_STARTED
-from test_loop_helpers import make_rig, ring_rows
+from helpers.loop import make_rig, ring_rows
 
 PERIOD_NS = 8_333_333  # 1/120 s, floor
 
@@ -69,7 +69,7 @@ def test_photodiode_patch_alternates_per_presented_frame():
 
 
 def test_model_spikes_cost_bounded_drops_and_the_next_frame_is_shown():
-    from test_loop_helpers import WalkModel
+    from helpers.loop import WalkModel
 
     class SpikyModel(WalkModel):
         """Steps cost 0.3 periods of fake time; every 25th costs 6 periods."""

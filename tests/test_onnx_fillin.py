@@ -15,11 +15,7 @@ from onnx.reference import ReferenceEvaluator
 from model_export.crbm import dynamic_biases, free_energy
 from model_export.fillin import free_energy_fill
 from model_export.onnx_graphs import build_fillin
-from test_onnx_parity import V, f32, ort_session, random_model
-
-#: allowed free-energy excess of the graph's fixed-iteration result over converged scipy CG
-FE_TOL = 1e-3
-
+from helpers.models import FE_TOL, V, f32, ort_session, random_model
 
 def reference_fill(model, v_past, partial, known):
     """scipy CG fill-in on normalised frames; returns (v (V,), F(v))."""

@@ -13,7 +13,7 @@ from controller.history import HistoryRing
 from controller.runtime_model import RuntimeModel
 from model_export import inference
 from model_export.export import export_model
-from test_onnx_parity import random_model
+from helpers.models import random_model
 
 STEPS = 40
 

@@ -11,8 +11,8 @@ import pytest
 from controller.replay import replay
 from controller.session_read import read_events, read_frames
 from controller.control import request
-from test_daemon_helpers import (require_egl, rig_bundle, start_daemon, stop_daemon,  # noqa: F401
-                                 wait_frames, wait_socket, write_config)
+from conftest import require_egl
+from helpers.daemon import start_daemon, stop_daemon, wait_frames, wait_socket, write_config
 
 
 def _only_session(tmp_path):

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from controller.control import request
-from test_daemon_helpers import (NotifyListener, require_egl, rig_bundle, wait_frames,  # noqa: F401
-                                 wait_socket, write_config)
-from test_systemd_units import REPO, _install, _unit
+from conftest import require_egl
+from helpers.daemon import NotifyListener, wait_frames, wait_socket, write_config
+from helpers.systemd import REPO, _install, _unit
 
 WATCHDOG_USEC = 300_000  # the unit says WatchdogSec=5s; shortened here to keep the test quick
 STALL_MS = 1200

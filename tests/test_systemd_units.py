@@ -9,28 +9,13 @@ from pathlib import Path
 import pytest
 
 from conftest import require_program
-
-REPO = Path(__file__).resolve().parents[1]
-INSTALL = REPO / "systemd" / "install.sh"
-MAX_EXPOSURE = 3.0
-
-
-def _install(prefix: Path, *extra: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        ["bash", str(INSTALL), "--prefix", str(prefix), "--venv", str(REPO / ".venv"), *extra],
-        capture_output=True, text=True, check=False,
-    )
-
+from helpers.systemd import INSTALL, MAX_EXPOSURE, REPO, _install, _unit  # noqa: F401
 
 @pytest.fixture
 def staged(tmp_path: Path) -> Path:
     result = _install(tmp_path, "--vid", "2341", "--pid", "0043", "--serial", "VP0001")
     assert result.returncode == 0, result.stderr
     return tmp_path
-
-
-def _unit(prefix: Path) -> Path:
-    return prefix / "etc/systemd/system/vpigeon.service"
 
 
 def test_install_fills_every_placeholder(staged):

@@ -1,4 +1,7 @@
-"""Shared parts of the daemon integration tests: a bundle, a config, a notify socket, a daemon process."""
+"""Shared parts of the daemon integration tests: a config, a notify socket, a daemon process.
+
+The small bundle they run is the ``rig_bundle`` fixture in ``tests/conftest.py``.
+"""
 
 from __future__ import annotations
 
@@ -11,26 +14,9 @@ import threading
 import time
 from pathlib import Path
 
-import pytest
-
 from controller.control import request
-from conftest import require, require_egl  # noqa: F401 (re-exported for the daemon tests)
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="session")
-def rig_bundle(tmp_path_factory) -> Path:
-    """A small 2-layer CRBM (16/20 hidden) exported by the real exporter, for the RuntimeModel.
-
-    Small so that the timing-sensitive daemon tests hold on a loaded 2-core CI
-    machine; the bundled paper-size default is tested in test_daemon_default_bundle.py.
-    """
-    from model_export.export import export_model
-    from test_onnx_parity import random_model
-    out = tmp_path_factory.mktemp("bundle") / "b"
-    export_model(random_model(seed=5, scale1=0.05), out, weights="float32")
-    return out
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def write_config(tmp_path: Path, bundle: Path, autostart: bool = False, extra: str = "") -> Path:

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.interfaces import FrameModel, RenderTarget, SyncDevice
-
 BASE_FRAME = np.array([2.0, 0.0, 250.0, 0.0, 0.0, 0.0,
                        60.0, 0.0, 80.0, 0.0, 0.2, 0.0,
                        0.0, 30.0, -250.0, 0.0, 0.0, 0.0,
@@ -89,14 +87,6 @@ class RecordingDevice:
 
     def close(self):
         self.closed = True
-
-
-def test_fixtures_implement_the_protocols():
-    from controller.clock import FakeClock
-    clock = FakeClock()
-    assert isinstance(WalkModel(), FrameModel)
-    assert isinstance(RecordingTarget(clock), RenderTarget)
-    assert isinstance(RecordingDevice(), SyncDevice)
 
 
 def make_rig(table=None, model=None, clock=None, with_log=False, tmp_path=None):
