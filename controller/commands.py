@@ -39,7 +39,7 @@ from typing import Any
 
 from controller.records import MODE_CODES
 from vpigeon.errors import VPigeonError
-from vpigeon.values import Invalid, Num, OneOf, Text, shown
+from vpigeon.values import Check, Invalid, Num, OneOf, Text, shown
 
 #: the longest stall ``stall`` may inject (ms)
 STALL_MAX_MS = 10_000.0
@@ -72,7 +72,9 @@ ARGS: dict[str, Arg] = {
     "seed": Arg(_INT63, "generator seed (default: session.seed)"),
     "trial": Arg(Text(non_empty=True), "playback trial, a .npz container path (default: session.trial)"),
     "seconds": Arg(Num(0, SESSION_MAX_S, lo_open=True), "stop the daemon after this many seconds"),
-    "path": Arg(Text(max_len=255, non_empty=True), "session file name inside session.log_dir"),
+    "path": Arg(Check(Text(max_len=255, non_empty=True), lambda v: _is_bare_name(v),
+                      "a bare file name (no directory part) of at most 255 characters"),
+                "session file name; the file is created inside session.log_dir"),
     "ms": Arg(Num(0, STALL_MAX_MS), "stall length (ms)", default=100.0),
     "frame": Arg(_INT63, "stall the first slot shown from this frame on (default: the next)"),
 }
@@ -179,12 +181,15 @@ def _no_duplicates(pairs: list) -> dict:
 
 
 def session_file(log_dir: Path, name: str | None, default_name: str) -> Path:
-    """The session file ``log_dir / name``: ``name`` must be a bare file name (no directory part)."""
+    """The session file ``log_dir / name``; ``name`` must be a bare file name (raises CommandError)."""
     if name is None:
         return Path(log_dir) / default_name
-    name = check_arg("start", "path", name)
-    if Path(name).name != name or name in (".", "..") or "\\" in name:
-        raise CommandError(f"start: argument 'path' must be a bare file name, got {shown(name)}",
-                           hint=f"sessions are written inside session.log_dir ({log_dir}); "
-                                "pass a file name such as bird7-day3.sqlite")
-    return Path(log_dir) / name
+    try:
+        return Path(log_dir) / check_arg("start", "path", name)
+    except CommandError as exc:
+        raise CommandError(str(exc), hint=f"sessions are written inside session.log_dir ({log_dir}); "
+                           "pass a file name such as bird7-day3.sqlite") from None
+
+
+def _is_bare_name(name: str) -> bool:
+    return Path(name).name == name and name not in (".", "..") and "\\" not in name

@@ -95,7 +95,7 @@ class ControlServer:
         finally:
             os.umask(old)
         os.chmod(self.path, 0o660)
-        self._listener.listen(max_clients)
+        self._listener.listen(socket.SOMAXCONN)  # the kernel queue; past max_clients each is told and closed
         self._listener.setblocking(False)
         self._wake_r, self._wake_w = socket.socketpair()
         for s in (self._wake_r, self._wake_w):
@@ -343,8 +343,12 @@ def _refuse_if_live(path: Path) -> None:
                        hint="stop it first (`vpigeon ctl shutdown`) or set control.socket elsewhere")
 
 
-def request(path, cmd: str, timeout_s: float = 15.0, **args) -> dict:
-    """Send one command to a daemon and return its reply (client side)."""
+def request(path, cmd: str, /, timeout_s: float = 15.0, **args) -> dict:
+    """Send one command to a daemon and return its reply (client side).
+
+    ``path`` and ``cmd`` are positional, so a ``start`` request can carry its
+    own ``path=`` argument (the session file name).
+    """
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     sock.settimeout(timeout_s)
     try:
