@@ -2,7 +2,9 @@
 
 :func:`load` reads the file, :func:`from_dict` validates a parsed table.
 Every problem raises :class:`vpigeon.errors.ConfigError` naming the dotted key
-(``display.refresh_hz``) and the file. Unknown keys are errors (typos must
+(``display.refresh_hz``), the file and what the value must be. Every value is
+checked (:data:`RULES`, rules from :mod:`vpigeon.values`): numbers finite and in
+range, integers not floats, ``true``/``false`` not strings. Unknown keys are errors (typos must
 not pass silently), except inside ``[calibration]``, which is left open for
 the calibration part: its keys other than ``file`` and ``allow_mismatch``
 are kept verbatim in ``CalibrationConfig.extra``.
@@ -19,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from vpigeon.errors import ConfigError
+from vpigeon.values import Check, Flag, Invalid, Num, OneOf, Seq, Text, shown
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -127,34 +130,41 @@ class RigConfig:
 
 
 _SECTIONS = {f.name: f.type for f in dataclasses.fields(RigConfig) if f.name != "source"}
-_CHECKS = {
-    "display.refresh_hz": lambda v: 1 <= v <= 1000,
-    "display.width_px": lambda v: 16 <= v <= 16384,
-    "display.height_px": lambda v: 16 <= v <= 16384,
-    "display.target": lambda v: v in ("headless", "window"),
-    "render.background": lambda v: all(0 <= c <= 1 for c in v),
-    "render.photodiode_size_px": lambda v: 0 <= v <= 1000,
-    "render.photodiode_corner": lambda v: v in ("top-left", "top-right", "bottom-left", "bottom-right"),
-    "render.samples": lambda v: v in (0, 2, 4, 8, 16),
-    "model.threads": lambda v: 1 <= v <= 64,
-    "model.fps": lambda v: v == 0 or 1 <= v <= 1000,
-    "sync.url": lambda v: "://" in v or v.startswith("/"),
-    "sync.display_latency_ms": lambda v: 0 <= v <= 1000,
-    "sync.connect_timeout_s": lambda v: 0.1 <= v <= 600,
-    "session.flush_interval_s": lambda v: 0.01 <= v <= 0.5,
-    "session.mode": lambda v: v in MODES,
-    "session.seed": lambda v: 0 <= v < 2**63,
-    "arena.shape": lambda v: v in ("circle", "rectangle"),
-    "arena.radius_mm": lambda v: v > 0,
-    "arena.size_mm": lambda v: all(c > 0 for c in v),
-    "arena.margin_mm": lambda v: v >= 0,
-    "arena.max_turn_deg_per_s": lambda v: v >= 0,
-    "loop.drop_threshold": lambda v: 0 < v <= 1,
-    "loop.spin_us": lambda v: 0 <= v <= 10_000,
-    "loop.ring_records": lambda v: 64 <= v <= 1_000_000,
-    "realtime.fifo_priority": lambda v: 0 <= v <= 99,
-    "realtime.cpu": lambda v: v >= -1,
+_MM = Num(-1e5, 1e5)  # +-100 m: any arena coordinate
+#: key -> its rule (vpigeon.values); a key not listed gets the rule of its default's type
+#: (finite number, integer, true/false, string, list of finite numbers). A new key is one line.
+RULES = {
+    "display.refresh_hz": Num(1, 1000),
+    "display.width_px": Num(16, 16384, integer=True),
+    "display.height_px": Num(16, 16384, integer=True),
+    "display.target": OneOf(("headless", "window")),
+    "display.monitor": Text(256),
+    "render.background": Seq(Num(0, 1), 3),
+    "render.photodiode_size_px": Num(0, 1000, integer=True),
+    "render.photodiode_corner": OneOf(("top-left", "top-right", "bottom-left", "bottom-right")),
+    "render.samples": Check(Num(0, 16, integer=True), lambda v: v in (0, 2, 4, 8, 16), "one of 0, 2, 4, 8, 16"),
+    "model.threads": Num(1, 64, integer=True),
+    "model.fps": Check(Num(0, 1000), lambda v: v == 0 or v >= 1, "0 (the bundle's fps) or a number in [1, 1000]"),
+    "sync.url": Check(Text(1024, non_empty=True), lambda v: "://" in v or v.startswith("/"),
+                      "a device URL such as serial:///dev/ttyACM0, usb://VID:PID or sim://"),
+    "sync.display_latency_ms": Num(0, 1000),
+    "sync.connect_timeout_s": Num(0.1, 600),
+    "session.flush_interval_s": Num(0.01, 0.5),
+    "session.mode": OneOf(MODES),
+    "session.seed": Num(0, 2**63, integer=True, hi_open=True),
+    "arena.shape": OneOf(("circle", "rectangle")),
+    "arena.center_mm": Seq(_MM, 2),
+    "arena.radius_mm": Num(0, 1e5, lo_open=True),
+    "arena.size_mm": Seq(Num(0, 2e5, lo_open=True), 2),
+    "arena.margin_mm": Num(0, 1e5),
+    "arena.max_turn_deg_per_s": Num(0, 36_000),
+    "loop.drop_threshold": Num(0, 1, lo_open=True),
+    "loop.spin_us": Num(0, 10_000, integer=True),
+    "loop.ring_records": Num(64, 1_000_000, integer=True),
+    "realtime.fifo_priority": Num(0, 99, integer=True),
+    "realtime.cpu": Num(-1, 4095, integer=True),
 }
+_PATH = Text(4096)
 
 
 def load(path: str | Path) -> RigConfig:
@@ -168,6 +178,12 @@ def load(path: str | Path) -> RigConfig:
                           hint="pass --config with an existing file (see docs/example-rig.toml)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start} is {exc.object[exc.start]:#04x})",
+                          hint="save the rig config as UTF-8 (see docs/example-rig.toml)") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config file ({exc.strerror or exc})",
+                          hint="pass --config with a readable TOML file") from None
     return from_dict(table, base_dir=path.parent, source=str(path))
 
 
@@ -205,44 +221,31 @@ def _section(name: str, cls: type, raw: dict, base_dir: Path, source: str):
 
 def _convert(key: str, field: dataclasses.Field, value: Any, base_dir: Path, source: str):
     default = field.default if field.default is not dataclasses.MISSING else None
-    typ = str(field.type)
+    is_path = "Path" in str(field.type)
+    rule = _PATH if is_path else RULES.get(key) or _type_rule(default)
     try:
-        if "Path" in typ:
-            if value == "":
-                return default  # "" = the default (None, or e.g. the bundled model)
-            if not isinstance(value, str):
-                raise TypeError("a path string")
-            path = Path(value).expanduser()
-            return path if path.is_absolute() else (base_dir / path).resolve()
-        if isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise TypeError("true or false")
-            out = value
-        elif isinstance(default, int):
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise TypeError("an integer")
-            out = value
-        elif isinstance(default, float):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise TypeError("a number")
-            out = float(value)
-        elif isinstance(default, str):
-            if not isinstance(value, str):
-                raise TypeError("a string")
-            out = value
-        elif isinstance(default, tuple):
-            if not isinstance(value, list) or len(value) != len(default) or not all(
-                    isinstance(c, (int, float)) and not isinstance(c, bool) for c in value):
-                raise TypeError(f"a list of {len(default)} numbers")
-            out = tuple(float(c) for c in value)
-        else:  # pragma: no cover
-            out = value
-    except TypeError as exc:
-        raise ConfigError(f"{source}: key {key} must be {exc}, got {value!r}") from None
-    check = _CHECKS.get(key)
-    if check is not None and not check(out):
-        raise ConfigError(f"{source}: key {key} has an invalid value {value!r}")
-    return out
+        out = rule(value)
+    except Invalid as exc:
+        raise ConfigError(f"{source}: key {key} must be {exc}, got {shown(value)}") from None
+    if not is_path:
+        return out
+    if out == "":
+        return default  # "" = the default (None, or e.g. the bundled model)
+    path = Path(out).expanduser()
+    return path if path.is_absolute() else (base_dir / path).resolve()
+
+
+def _type_rule(default: Any):
+    """The rule of a key without an entry in :data:`RULES`, from its default's type."""
+    if isinstance(default, bool):
+        return Flag()
+    if isinstance(default, int):
+        return Num(integer=True)
+    if isinstance(default, float):
+        return Num()
+    if isinstance(default, tuple):
+        return Seq(Num(), len(default))
+    return Text()
 
 
 def _jsonable(obj):
