@@ -10,6 +10,7 @@ from firmware_bridge import messages as m
 from firmware_bridge.codec import FrameDecoder
 from firmware_bridge.simserve import PtyDeviceServer, SocketDeviceServer
 from firmware_bridge.transports import DisconnectedError, Transport, TransportError, open_transport
+from vpigeon.errors import DeviceError
 
 KINDS = ["loop", "socket", "pty", "sim"]
 
@@ -140,6 +141,42 @@ def test_unknown_scheme_is_a_clear_error():
 def test_bad_sim_parameter_names_the_key():
     with pytest.raises(TransportError, match="latncy_us"):
         open_transport("sim://?latncy_us=3")
+
+
+@pytest.mark.parametrize("url, param", [
+    ("serial:///dev/x?baudrate=abc", "baudrate"),
+    ("serial:///dev/x?baudrate=0", "baudrate"),
+    ("serial:///dev/x?baudrate=9600.5", "baudrate"),
+    ("serial:///dev/x?low_latency=yes", "low_latency"),
+    ("serial:///dev/x?dtr=2", "dtr"),
+    ("serial:///dev/x?reset_wait_s=nan", "reset_wait_s"),
+    ("serial:///dev/x?reset_wait_s=-1", "reset_wait_s"),
+    ("serial:///dev/x?write_timeout_s=inf", "write_timeout_s"),
+    ("serial://?serial_number=A1&vid=zz", "vid"),
+    ("serial://?serial_number=A1&pid=10000", "pid"),
+    ("serial://?serial_number=", "serial_number"),
+    ("serial:///dev/x?baudrte=9600", "baudrte"),
+    ("/dev/pts/7?baudrate=fast", "baudrate"),
+    ("loop://?baudrate=abc", "baudrate"),
+    ("usb://16c0:05dc?interface=abc", "interface"),
+    ("usb://16c0:05dc?interface=-1", "interface"),
+    ("usb://16c0:05dc?write_timeout_ms=0", "write_timeout_ms"),
+    ("usb://16c0:05dc?intrface=0", "intrface"),
+])
+def test_bad_url_parameters_are_device_errors_naming_the_parameter(url, param):
+    with pytest.raises(TransportError) as err:  # a DeviceError: the CLI prints error/hint, exit 2
+        open_transport(url)
+    assert param in str(err.value) and err.value.hint
+    assert isinstance(err.value, DeviceError)
+
+
+def test_good_url_parameters_are_converted():
+    tr = open_transport("serial://?serial_number=A1&vid=2341&pid=0043&baudrate=115200&dtr=0&low_latency=0"
+                        "&reset_wait_s=1.5&write_timeout_s=0.25")
+    assert (tr.serial_number, tr._vid, tr._pid, tr.baudrate) == ("A1", 0x2341, 0x43, 115200)
+    assert (tr.dtr, tr.want_low_latency, tr.reset_wait_s, tr.write_timeout_s) == (False, False, 1.5, 0.25)
+    usb = open_transport("usb://16c0:05dc/AB?interface=2&write_timeout_ms=50")
+    assert (usb.interface, usb.write_timeout_ms, usb.serial) == (2, 50, "AB")
 
 
 def test_serial_url_by_serial_number_not_present():

@@ -34,7 +34,8 @@ def _bound(x: float) -> str:
 class Num:
     """A finite number (``integer=True``: an int) with optional bounds.
 
-    ``lo``/``hi`` are inclusive unless ``lo_open``/``hi_open``.
+    ``lo``/``hi`` are inclusive unless ``lo_open``/``hi_open``; the text of
+    the bounds is in base 10 whatever ``base`` the integer is parsed in.
     """
 
     lo: float | None = None
@@ -42,10 +43,12 @@ class Num:
     integer: bool = False
     lo_open: bool = False
     hi_open: bool = False
+    base: int = 10  # of an integer given as text (``parse``)
 
     @property
     def text(self) -> str:
-        kind = "an integer" if self.integer else "a finite number"
+        kind = ("an integer" if self.base == 10 else f"a base-{self.base} integer") if self.integer \
+            else "a finite number"
         if self.lo is not None and self.hi is not None:
             return (f"{kind} in {'(' if self.lo_open else '['}{_bound(self.lo)}, "
                     f"{_bound(self.hi)}{')' if self.hi_open else ']'}")
@@ -70,7 +73,7 @@ class Num:
 
     def parse(self, text: str):
         try:
-            value = int(text, 0) if self.integer else float(text)
+            value = int(text, self.base) if self.integer else float(text)
         except (TypeError, ValueError):
             raise Invalid(self.text) from None
         return self(value)

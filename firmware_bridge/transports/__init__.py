@@ -19,10 +19,11 @@ transport finds its device again by the identity in its URL).
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 from urllib.parse import parse_qsl, urlsplit
 
 from vpigeon.errors import DeviceError
+from vpigeon.values import Invalid, shown
 
 
 class TransportError(DeviceError):
@@ -64,6 +65,39 @@ class Transport(Protocol):
 def query_params(url: str) -> dict[str, str]:
     """The ``?key=value&...`` part of ``url`` as a dict (last value wins)."""
     return dict(parse_qsl(urlsplit(url).query, keep_blank_values=True))
+
+
+def parse_query(url: str, rules: dict[str, Any], open_keys: bool = False) -> dict[str, Any]:
+    """The query of ``url`` checked: ``{key: value}`` converted by ``rules[key].parse``.
+
+    Parameters
+    ----------
+    rules : dict
+        Key -> a :mod:`vpigeon.values` rule.
+    open_keys : bool
+        Pass keys without a rule through as strings (URL handlers with their
+        own options, e.g. pyserial's ``socket://``); otherwise they are refused.
+
+    Raises
+    ------
+    TransportError
+        Naming the parameter, its value and what it must be.
+    """
+    out: dict[str, Any] = {}
+    for key, text in query_params(url).items():
+        rule = rules.get(key)
+        if rule is None:
+            if open_keys:
+                out[key] = text
+                continue
+            raise TransportError(f"unknown parameter {key!r} in {url!r}",
+                                 hint=f"known parameters: {', '.join(rules)}")
+        try:
+            out[key] = rule.parse(text)
+        except Invalid as exc:
+            raise TransportError(f"parameter {key} in {url!r} must be {exc}, got {shown(text)}",
+                                 hint=f"fix {key}= in the device URL (sync.url)") from None
+    return out
 
 
 def open_transport(url: str, **kwargs) -> Transport:

@@ -17,7 +17,10 @@ Query keys: ``baudrate`` (default 500000), ``low_latency`` (1 = ask the driver
 for low-latency mode, the default; FTDI's 16 ms latency timer drops to 1 ms),
 ``dtr`` (0 keeps DTR low, so boards that reset on DTR do not), ``reset_wait_s``
 (seconds to wait after opening, for boards that reset; default 0),
-``write_timeout_s`` (default 1).
+``write_timeout_s`` (default 1), ``serial_number``, ``vid``/``pid`` (hex).
+Each value is checked (:data:`QUERY_RULES`); a bad or unknown one is a
+:class:`~firmware_bridge.transports.TransportError` naming the parameter
+(pyserial's own URL handlers keep their own options).
 """
 
 from __future__ import annotations
@@ -27,10 +30,22 @@ from urllib.parse import urlsplit
 import serial
 from serial.tools import list_ports
 
-from firmware_bridge.transports import DisconnectedError, TransportError, query_params
+from firmware_bridge.transports import DisconnectedError, TransportError, parse_query
+from vpigeon.values import Flag, Num, Text
 
 DEFAULT_BAUDRATE = 500_000
 _PASS_THROUGH = ("loop", "socket", "rfc2217", "spy")
+#: the URL query keys and what each must be
+QUERY_RULES = {
+    "baudrate": Num(50, 20_000_000, integer=True),
+    "low_latency": Flag(),
+    "dtr": Flag(),
+    "reset_wait_s": Num(0, 30),
+    "write_timeout_s": Num(0.001, 60),
+    "serial_number": Text(256, non_empty=True),
+    "vid": Num(0, 0xFFFF, integer=True, base=16),
+    "pid": Num(0, 0xFFFF, integer=True, base=16),
+}
 
 
 def find_port_by_serial(serial_number: str, vid: int | None = None, pid: int | None = None) -> str:
@@ -64,15 +79,14 @@ class SerialTransport:
 
     def __init__(self, url: str):
         self.url = url
-        params = query_params(url)
-        self.baudrate = int(params.get("baudrate", DEFAULT_BAUDRATE))
-        self.want_low_latency = params.get("low_latency", "1") != "0"
-        self.dtr = params.get("dtr")
-        self.reset_wait_s = float(params.get("reset_wait_s", 0))
-        self.write_timeout_s = float(params.get("write_timeout_s", 1.0))
+        params = parse_query(url, QUERY_RULES, open_keys=urlsplit(url).scheme in _PASS_THROUGH)
+        self.baudrate = params.get("baudrate", DEFAULT_BAUDRATE)
+        self.want_low_latency = params.get("low_latency", True)
+        self.dtr = params.get("dtr")  # None: leave DTR as the driver sets it
+        self.reset_wait_s = params.get("reset_wait_s", 0.0)
+        self.write_timeout_s = params.get("write_timeout_s", 1.0)
         self.serial_number = params.get("serial_number")
-        self._vid = int(params["vid"], 16) if "vid" in params else None
-        self._pid = int(params["pid"], 16) if "pid" in params else None
+        self._vid, self._pid = params.get("vid"), params.get("pid")
         #: True when the driver accepted low-latency mode on the last open
         self.low_latency = False
         self.port: str | None = None
@@ -104,7 +118,7 @@ class SerialTransport:
             ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05,
                                         write_timeout=self.write_timeout_s, do_not_open=True)
             if self.dtr is not None:
-                ser.dtr = self.dtr != "0"
+                ser.dtr = self.dtr
             ser.open()
         except (serial.SerialException, OSError, ValueError) as exc:
             raise DisconnectedError(f"cannot open {self.port!r} (from {self.url!r}): {exc}") from None

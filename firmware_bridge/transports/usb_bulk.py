@@ -7,7 +7,9 @@ after a replug wherever it re-enumerates. :meth:`UsbTransport.reset` issues a
 USB port reset for a wedged device (the client calls it when the device is
 present but does not answer).
 
-Query keys: ``interface`` (default 0), ``write_timeout_ms`` (default 1000).
+Query keys: ``interface`` (default 0), ``write_timeout_ms`` (default 1000);
+a bad or unknown one is a :class:`~firmware_bridge.transports.TransportError`
+naming it.
 A ``backend=`` keyword argument selects the pyusb backend (default: pyusb's
 own choice, libusb1 where installed).
 """
@@ -19,8 +21,11 @@ import re
 import usb.core
 import usb.util
 
-from firmware_bridge.transports import DisconnectedError, TransportError, query_params
+from firmware_bridge.transports import DisconnectedError, TransportError, parse_query
+from vpigeon.values import Num
 
+#: the URL query keys and what each must be
+QUERY_RULES = {"interface": Num(0, 255, integer=True), "write_timeout_ms": Num(1, 60_000, integer=True)}
 _URL_RE = re.compile(r"^usb://(?P<vid>[0-9a-fA-F]{1,4}):(?P<pid>[0-9a-fA-F]{1,4})(?:/(?P<serial>[^?]+))?")
 
 
@@ -51,9 +56,9 @@ class UsbTransport:
     def __init__(self, url: str, backend=None):
         self.url = url
         self.vid, self.pid, self.serial = parse_usb_url(url)
-        params = query_params(url)
-        self.interface = int(params.get("interface", 0))
-        self.write_timeout_ms = int(params.get("write_timeout_ms", 1000))
+        params = parse_query(url, QUERY_RULES)
+        self.interface = params.get("interface", 0)
+        self.write_timeout_ms = params.get("write_timeout_ms", 1000)
         self.backend = backend
         self._dev = None
         self._ep_in = self._ep_out = None
