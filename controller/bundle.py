@@ -2,8 +2,12 @@
 
 Verification refuses, with a :class:`~vpigeon.errors.BundleError` that names
 the file and the key, a bundle that is incomplete (missing or truncated
-file), corrupt (sha256 mismatch), of an unknown format or schema version, or
-whose dims do not fit the rig (24 visible dims, 4 segments) or each other.
+file), corrupt (sha256 mismatch), of an unknown format or schema version,
+with a value of the wrong type or out of range (:data:`MANIFEST_RULES`: e.g.
+``"fps": 0``, ``"files": "x"``, NaN in ``norm``), or whose dims do not fit the
+rig (24 visible dims, 4 segments) or each other. :func:`load_bundle` is the
+one validator: ``vpigeon bundle check``, ``vpigeon run`` and
+``RuntimeModel.load`` all go through it.
 This module must not import ``model_export``.
 """
 
@@ -11,12 +15,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
+import zipfile
+import zlib
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
 from vpigeon.errors import BundleError
+from vpigeon.values import Check, Invalid, Mapping, Maybe, Num, Seq, Text, shown
 
 BUNDLE_FORMAT = "vpigeon-bundle"
 #: schema versions this runtime understands
@@ -103,26 +111,106 @@ def _read_manifest(directory: Path) -> dict:
     if not path.is_file():
         _fail(path, "not found; this is not a bundle directory")
     try:
-        manifest = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        _fail(path, f"not valid JSON ({exc}); the file is truncated or corrupt")
+        manifest = json.loads(path.read_bytes())
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, UnicodeDecodeError, nesting
+        _fail(path, f"not valid JSON ({type(exc).__name__}: {exc}); the file is truncated or corrupt")
+    except OSError as exc:
+        _fail(path, f"cannot read it ({exc.strerror or exc})")
     if not isinstance(manifest, dict) or manifest.get("format") != BUNDLE_FORMAT:
         _fail(path, f"key 'format' is {manifest.get('format') if isinstance(manifest, dict) else None!r}, "
               f"expected {BUNDLE_FORMAT!r}")
     version = manifest.get("schema_version")
-    if version not in SUPPORTED_SCHEMA_VERSIONS:
+    if type(version) is not int or version not in SUPPORTED_SCHEMA_VERSIONS:
         _fail(path, f"key 'schema_version' is {version!r}; this vpigeon reads {SUPPORTED_SCHEMA_VERSIONS}",
               hint="re-export the bundle with this version's `vpigeon export`, or upgrade vpigeon")
-    for key in ("dims", "files", "graphs", "norm", "segments", "seed", "opset", "ir_version"):
-        if key not in manifest:
-            _fail(path, f"key {key!r} is missing")
+    check_manifest(path, manifest)
+    return manifest
+
+
+def _rel_file(name: str) -> bool:
+    """A relative path inside the bundle directory (no ``..``, not absolute)."""
+    parts = PurePosixPath(name).parts
+    return bool(parts) and not name.startswith("/") and ".." not in parts and "\\" not in name
+
+
+_FILE = Check(Text(255, non_empty=True), _rel_file, "a relative file name inside the bundle directory")
+_OBJ = Mapping()
+#: dotted key -> (rule, required); ``*`` stands for every key of that object
+MANIFEST_RULES = {
+    "opset": (Num(1, 1000, integer=True), True),
+    "ir_version": (Num(1, 1000, integer=True), True),
+    "layers": (Num(1, 2, integer=True), True),
+    "fps": (Num(1, 1000), False),
+    "dims": (_OBJ, True),
+    "dims.n_visible": (Num(1, 10_000, integer=True), True),
+    "dims.hidden": (Seq(Num(1, 16_384, integer=True), 1, 2), True),
+    "dims.order": (Num(1, 1000, integer=True), True),
+    "dims.order2": (Maybe(Num(0, 1000, integer=True)), True),
+    "dims.gibbs": (Num(1, 10_000, integer=True), True),
+    "dims.fillin_iters": (Maybe(Num(0, 10_000, integer=True)), False),
+    "segments": (Seq(Text(64), 1, 16), True),
+    "norm": (_OBJ, True),
+    "norm.mean": (Seq(Num(), N_VISIBLE), True),
+    "norm.std": (Seq(Num(0, lo_open=True), N_VISIBLE), True),
+    "graphs": (_OBJ, True),
+    "graphs.*": (_OBJ, True),
+    "graphs.*.file": (_FILE, True),
+    "seed": (_OBJ, True),
+    "seed.file": (_FILE, True),
+    "files": (_OBJ, True),
+    "files.*": (_OBJ, True),
+    "files.*.sha256": (Check(Text(64), lambda v: re.fullmatch("[0-9a-f]{64}", v) is not None,
+                             "a sha256 digest (64 lower-case hex digits)"), True),
+    "files.*.bytes": (Num(0, 2**40, integer=True), True),
+}
+
+
+def check_manifest(path: Path, manifest: dict) -> None:
+    """Every value ``load_bundle`` and the runtime use has its type and range (:data:`MANIFEST_RULES`).
+
+    Raises BundleError naming ``path`` and the dotted key. The one check of a
+    manifest: ``vpigeon bundle check``, ``vpigeon run`` and ``RuntimeModel.load``
+    all come through :func:`load_bundle`.
+    """
+    for key, (rule, required) in MANIFEST_RULES.items():
+        for name, value in _values(manifest, key.split(".")):
+            if value is _ABSENT:
+                if required:
+                    _fail(path, f"key {name!r} is missing")
+                continue
+            try:
+                rule(value)
+            except Invalid as exc:
+                _fail(path, f"key {name!r} must be {exc}, got {shown(value)}")
+    for name in manifest["files"]:
+        if not _rel_file(name):
+            _fail(path, f"key 'files' lists {shown(name)}, which is not a relative file name inside the bundle")
     for graph in ("generate", "fillin"):
-        if "file" not in manifest["graphs"].get(graph, {}):
-            _fail(path, f"key 'graphs.{graph}.file' is missing")
+        if graph not in manifest["graphs"]:
+            _fail(path, f"key 'graphs.{graph}' is missing")
     unknown = set(manifest["graphs"]) - {"generate", "fillin", "generate_int8"}
     if unknown:
         _fail(path, f"key 'graphs' names unknown graphs {sorted(unknown)}")
-    return manifest
+
+
+_ABSENT = object()
+
+
+def _values(obj, parts: list[str], prefix: str = ""):
+    """``(dotted name, value or _ABSENT)`` for a key path; ``*`` expands over an object's keys.
+
+    Parents are checked before children (the rule table lists them first), so
+    every parent met here is an object.
+    """
+    head, rest = parts[0], parts[1:]
+    names = list(obj) if head == "*" else [head]
+    for name in names:
+        full = f"{prefix}{name}"
+        value = obj.get(name, _ABSENT)
+        if not rest:
+            yield full, value
+        elif value is not _ABSENT:
+            yield from _values(value, rest, full + ".")
 
 
 def sha256_file(path: Path) -> str:
@@ -151,47 +239,42 @@ def verify_files(directory: Path, manifest: dict) -> None:
 
 
 def _dims(path: Path, manifest: dict) -> dict:
+    """The dims (types and ranges checked by :func:`check_manifest`) and their consistency."""
     d = manifest["dims"]
-    try:
-        dims = {"layers": int(manifest["layers"]), "n_visible": int(d["n_visible"]),
-                "hidden": tuple(int(h) for h in d["hidden"]), "order": int(d["order"]),
-                "order2": int(d["order2"] or 0), "gibbs": int(d["gibbs"])}
-    except (KeyError, TypeError, ValueError) as exc:
-        _fail(path, f"key 'dims' is incomplete or not integers ({exc!r})")
+    dims = {"layers": manifest["layers"], "n_visible": d["n_visible"], "hidden": tuple(d["hidden"]),
+            "order": d["order"], "order2": d["order2"] or 0, "gibbs": d["gibbs"]}
     if dims["n_visible"] != N_VISIBLE:
         _fail(path, f"key 'dims.n_visible' is {dims['n_visible']}; the rig's representation has {N_VISIBLE}")
-    if dims["layers"] not in (1, 2) or len(dims["hidden"]) != dims["layers"]:
+    if len(dims["hidden"]) != dims["layers"]:
         _fail(path, f"keys 'layers'={dims['layers']} and 'dims.hidden'={list(dims['hidden'])} disagree")
-    if min(dims["hidden"] + (dims["order"], dims["gibbs"])) < 1 or (dims["layers"] == 2) != (dims["order2"] > 0):
+    if (dims["layers"] == 2) != (dims["order2"] > 0):
         _fail(path, f"key 'dims' has impossible values {d}")
     if tuple(manifest["segments"]) != SEGMENTS:
         _fail(path, f"key 'segments' is {manifest['segments']}, expected {list(SEGMENTS)}")
     return dims
 
 
-def _norm(path: Path, manifest: dict) -> tuple[np.ndarray, np.ndarray]:
-    mean = np.asarray(manifest["norm"].get("mean"), dtype=np.float64)
-    std = np.asarray(manifest["norm"].get("std"), dtype=np.float64)
-    if mean.shape != (N_VISIBLE,) or std.shape != (N_VISIBLE,):
-        _fail(path, f"keys 'norm.mean'/'norm.std' have shapes {mean.shape}/{std.shape}, expected ({N_VISIBLE},)")
-    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std > 0)):
-        _fail(path, "key 'norm.std' must be finite and positive, 'norm.mean' finite")
-    return mean, std
+def _norm(manifest: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``mean (V,)``, ``std (V,)`` float64 (finite, std > 0: checked by :func:`check_manifest`)."""
+    return (np.asarray(manifest["norm"]["mean"], dtype=np.float64),
+            np.asarray(manifest["norm"]["std"], dtype=np.float64))
 
 
 def _seed(directory: Path, manifest: dict, dims: dict) -> tuple[np.ndarray, np.ndarray]:
     path = directory / manifest["seed"]["file"]
     try:
-        with np.load(path) as z:
+        with np.load(path, allow_pickle=False) as z:
             v_past = np.array(z["v_past"], dtype=np.float32)
             h1_past = (np.array(z["h1_past"], dtype=np.float32) if dims["layers"] == 2
                        else np.zeros((0, dims["hidden"][0]), np.float32))
-    except (OSError, ValueError, KeyError) as exc:
-        _fail(path, f"cannot read the seed history ({exc})")
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        _fail(path, f"cannot read the seed history ({type(exc).__name__}: {exc})")
     want_v = (dims["order"], dims["n_visible"])
     want_h = (dims["order2"], dims["hidden"][0])
     if v_past.shape != want_v or h1_past.shape != want_h:
         _fail(path, f"v_past/h1_past have shapes {v_past.shape}/{h1_past.shape}, expected {want_v}/{want_h}")
+    if not (np.all(np.isfinite(v_past)) and np.all(np.isfinite(h1_past))):
+        _fail(path, "the seed history v_past/h1_past holds NaN or infinite values")
     return v_past, h1_past
 
 
@@ -219,7 +302,7 @@ def load_bundle(directory: str | Path) -> Bundle:
     manifest = _read_manifest(directory)
     json_path = directory / "bundle.json"
     dims = _dims(json_path, manifest)
-    mean, std = _norm(json_path, manifest)
+    mean, std = _norm(manifest)
     verify_files(directory, manifest)
     v_past, h1_past = _seed(directory, manifest, dims)
     return Bundle(path=directory, manifest=manifest, layers=dims["layers"], n_visible=dims["n_visible"],

@@ -136,22 +136,50 @@ class Flag:
 
 @dataclasses.dataclass(frozen=True)
 class Seq:
-    """A list of ``n`` values, each following ``item`` (returned as a tuple)."""
+    """A list of ``n`` (to ``n_max``) values, each following ``item`` (returned as a tuple)."""
 
-    item: Num
+    item: Any
     n: int
+    n_max: int | None = None
 
     @property
     def text(self) -> str:
-        return f"a list of {self.n} values, each {self.item.text}"
+        count = str(self.n) if self.n_max in (None, self.n) else f"{self.n} to {self.n_max}"
+        return f"a list of {count} values, each {self.item.text}"
 
     def __call__(self, value: Any) -> tuple:
-        if not isinstance(value, (list, tuple)) or len(value) != self.n:
+        if not isinstance(value, (list, tuple)) or not self.n <= len(value) <= (self.n_max or self.n):
             raise Invalid(self.text)
         try:
             return tuple(self.item(v) for v in value)
         except Invalid:
             raise Invalid(self.text) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Maybe:
+    """``null``/``None`` or a value following ``rule``."""
+
+    rule: Any
+
+    @property
+    def text(self) -> str:
+        return f"null or {self.rule.text}"
+
+    def __call__(self, value: Any):
+        return None if value is None else self.rule(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Mapping:
+    """A JSON object (a dict with string keys)."""
+
+    text = "a JSON object"
+
+    def __call__(self, value: Any) -> dict:
+        if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+            raise Invalid(self.text)
+        return value
 
 
 @dataclasses.dataclass(frozen=True)
