@@ -36,7 +36,9 @@ def format_summary(s: dict) -> str:
               f"missing {y['missing_photodiode']}",
               _fmt_stats("pulse -> device edge", y["pulse_to_device_edge"]),
               _fmt_stats("present -> photodiode", y["present_to_photodiode"]),
-              "  events: " + ", ".join(f"{k} {v}" for k, v in s["events"].items())]
+              "  events: " + ", ".join(f"{k} {v}" for k, v in s["events"].items()),
+              f"  end: log closed cleanly ({s['end_reason']})" if s["clean_end"] else "  end: NOT CLEAN -- the log was "
+              "never closed (daemon killed or crashed); up to the last 0.5 s of frames may be missing"]
     return "\n".join(lines)
 
 

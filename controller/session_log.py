@@ -25,6 +25,7 @@ import queue
 import sqlite3
 import threading
 import time
+import urllib.parse
 from pathlib import Path
 
 
@@ -57,15 +58,32 @@ _JOIN_PD = ("UPDATE frames SET photodiode_us = ?, photodiode_host_ns = ? WHERE f
 _PENDING_MAX_AGE_S = 10.0
 
 
-def connect(path: str | Path, create: bool = False) -> sqlite3.Connection:
-    """Open a session file (WAL mode); refuse a missing or non-session file."""
+def connect(path: str | Path, create: bool = False, read_only: bool = False) -> sqlite3.Connection:
+    """Open a session file; refuse a missing or non-session file.
+
+    ``create``: the writer (WAL mode, ``synchronous=NORMAL``, schema).
+    ``read_only``: a reader (``session summary``/``export``/``replay``) that
+    changes nothing: SQLite URI ``mode=ro`` and no journal pragma, so a
+    killed session's ``-wal``/``-shm`` are read, not checkpointed away; a
+    session with no ``-wal`` file (closed cleanly, no writer) is opened
+    ``immutable`` so that not even an empty ``-wal``/``-shm`` is created.
+    """
     path = Path(path)
     if not create and not path.is_file():
         raise SessionError(f"{path}: no such session file")
-    db = sqlite3.connect(str(path), timeout=10.0, check_same_thread=False)
+    if read_only:
+        wal = path.with_name(path.name + "-wal").exists()
+        uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro{'' if wal else '&immutable=1'}"
+        try:
+            db = sqlite3.connect(uri, uri=True, timeout=10.0, check_same_thread=False)
+        except sqlite3.Error as exc:
+            raise SessionError(f"{path}: cannot open the session log ({exc})") from None
+    else:
+        db = sqlite3.connect(str(path), timeout=10.0, check_same_thread=False)
     try:
-        db.execute("PRAGMA journal_mode=WAL")
-        db.execute("PRAGMA synchronous=NORMAL")
+        if not read_only:
+            db.execute("PRAGMA journal_mode=WAL")
+            db.execute("PRAGMA synchronous=NORMAL")
         if create:
             db.executescript(_SCHEMA)
         else:

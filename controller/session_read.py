@@ -1,4 +1,9 @@
-"""Reading a session log back: frames as arrays, metadata, events, and the summary."""
+"""Reading a session log back: frames as arrays, metadata, events, and the summary.
+
+Every reader opens the file read-only (:func:`controller.session_log.connect`
+with ``read_only=True``): reading a session, even one whose writer was
+killed, changes nothing on disk.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +18,7 @@ _POSE_SHAPES = {"pose": (24,), "world_pos_mm": (4, 3), "world_rot": (4, 3, 3)}
 
 
 def read_meta(path) -> dict:
-    db = connect(path)
+    db = connect(path, read_only=True)
     try:
         return {k: json.loads(v) for k, v in db.execute("SELECT key, value FROM meta")}
     finally:
@@ -21,7 +26,7 @@ def read_meta(path) -> dict:
 
 
 def read_events(path) -> list[dict]:
-    db = connect(path)
+    db = connect(path, read_only=True)
     try:
         rows = db.execute("SELECT id, host_ns, frame_id, kind, detail FROM events ORDER BY id").fetchall()
     finally:
@@ -39,7 +44,7 @@ def read_frames(path) -> dict[str, np.ndarray]:
         Scalar columns ``(T,)`` int64; ``pose (T, 24)``, ``world_pos_mm (T, 4, 3)``,
         ``world_rot (T, 4, 3, 3)`` float32.
     """
-    db = connect(path)
+    db = connect(path, read_only=True)
     try:
         rows = db.execute(f"SELECT {', '.join(FRAME_COLUMNS)} FROM frames ORDER BY frame_id").fetchall()
     finally:
@@ -70,6 +75,15 @@ def _longest_run(flags: np.ndarray) -> int:
         cur = cur + 1 if f else 0
         best = max(best, cur)
     return best
+
+
+def end_state(meta: dict, events: list[dict]) -> dict:
+    """How the session ended: ``clean_end`` (a ``session_end`` event and the writer's
+    ``log_stats`` meta: the log was closed) and ``end_reason`` (stop, shutdown, fault;
+    None when the daemon was killed or crashed before closing the log)."""
+    ends = [e for e in events if e["kind"] == "session_end"]
+    return {"clean_end": bool(ends) and "log_stats" in meta,
+            "end_reason": ends[-1]["detail"].get("reason") if ends else None}
 
 
 def summarize(path) -> dict:
@@ -105,4 +119,5 @@ def summarize(path) -> dict:
                  "photodiode_seen": int(seen.sum()), "missing_photodiode": int((~seen).sum()),
                  "present_to_photodiode": _stats_us((s["photodiode_host_ns"] - s["presented_ns"])[seen])},
         "events": {k: sum(1 for e in events if e["kind"] == k) for k in sorted({e["kind"] for e in events})},
+        **end_state(meta, events),
     }
