@@ -15,6 +15,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 from tqdm import tqdm
 
 # tqdm's monitor thread (started by progress bars in the training tests) wakes every
@@ -22,9 +23,21 @@ from tqdm import tqdm
 # full-suite run once caught a 2.1 kB transient from it. Tests never need the monitor.
 tqdm.monitor_interval = 0
 
+# No Hypothesis deadline anywhere: a deadline is a timing assertion, and on a loaded 2-core
+# machine single examples of the slower properties took over the default 200 ms. Examples
+# are still derandomised per test only where a test asks for it.
+settings.register_profile("vpigeon", deadline=None)
+settings.load_profile("vpigeon")
+
 DATA_DIR = Path(__file__).parent / "data"
 SAMPLE_BVH = DATA_DIR / "blender-rig-walk-24fps.bvh"
 SAMPLE_BVH_SEGMENTS = "body=pelvis,head=face,left_foot=foot.L,right_foot=foot.R"
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "timing_sensitive: runs in real time (threads, processes, the simulator); "
+        ".ci/run runs these a second time under two CPU burners")
 
 
 def in_ci() -> bool:

@@ -128,9 +128,16 @@ def test_result_round_trips_through_its_dict():
     assert back == res
 
 
+@pytest.mark.timing_sensitive
 @pytest.mark.parametrize("latency_us, jitter_us", [(8000, 0), (21000, 600)])
 def test_whole_path_recovers_the_simulated_display_latency(latency_us, jitter_us):
-    """Headless render target + SyncClient on sim:// (real protocol, threads, clock sync), real time."""
+    """Headless render target + SyncClient on sim:// (real protocol, threads, clock sync), real time.
+
+    The recovered latency must be within the jitter's standard error plus the clock map's
+    *actual* error at the flashes (the sim device knows its true clock). That the map's
+    actual error stays within its stated uncertainty depends on the link threads being
+    scheduled promptly: `vpigeon bench timing` checks it.
+    """
     require_egl()
     from calibration.cli_device import host_to_device_us, open_client
     from calibration.latency import record_flashes
@@ -146,18 +153,20 @@ def test_whole_path_recovers_the_simulated_display_latency(latency_us, jitter_us
         with HeadlessTarget((96, 64), clock=clock) as target:
             rec = record_flashes(target, client, clock, plan, refresh_hz)
         sync = client.clock_sync
-        res = analyse_recording(rec, refresh_hz, plan.flash_every, host_to_device_us(sync),
-                                sync.uncertainty_ns / 1000.0, url)
+        to_device = host_to_device_us(sync)
+        res = analyse_recording(rec, refresh_hz, plan.flash_every, to_device, sync.uncertainty_ns / 1000.0, url)
         device = client.transport.device
         pins = {p.frame_id: p.start_us for p in device.pin_log}
     finally:
         client.close()
     assert res.matched == plan.flashes and res.extra_edges == 0
-    # tolerance: 3 standard errors of a median of 40 jittered samples + 2 x the clock mapping's uncertainty + 50 µs
-    tolerance_us = 3 * 1.2533 * jitter_us / np.sqrt(plan.flashes) + 2 * res.clock_uncertainty_us + 50.0
+    onsets = np.flatnonzero(rec.patch_on & ~np.r_[False, rec.patch_on[:-1]])
+    at = rec.present_ns[onsets]
+    map_error_us = np.max(np.abs(to_device(at) - np.array([device.device_us(int(t)) for t in at])))
+    # tolerance: 3 standard errors of a median of 40 jittered samples + the clock map's actual error + 50 µs
+    tolerance_us = 3 * 1.2533 * jitter_us / np.sqrt(plan.flashes) + map_error_us + 50.0
     assert abs(res.edge_minus_present_us.median - latency_us) <= tolerance_us
     # the pulse stamps are the device's own pin edges: edge - pulse agrees with them exactly
-    onsets = np.flatnonzero(rec.patch_on & ~np.r_[False, rec.patch_on[:-1]])
     assert all(rec.acks[int(i)] == pins[int(i)] for i in onsets)
 
 

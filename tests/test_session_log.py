@@ -12,7 +12,7 @@ from controller.cli_session import main as session_main
 from controller.records import (COL_FRAME, COL_MODE, COL_PATCH, COL_PRESENTED, COL_PULSE, COL_SCHEDULED,
                                 COL_STARTED, FrameRing)
 from controller.session_log import SessionLog
-from controller.session_read import read_frames, read_meta, summarize
+from controller.session_read import read_events, read_frames, read_meta, summarize
 from vpigeon.errors import SessionError
 
 T = 8_333_333
@@ -83,16 +83,27 @@ def test_rows_and_sync_join(tmp_path):
     assert log.unjoined_acks == 0 and log.unjoined_photodiode == 0
 
 
-def test_background_thread_flushes_within_the_interval(tmp_path):
+@pytest.mark.timing_sensitive
+def test_background_thread_flushes_while_the_log_is_open(tmp_path):
+    """The writer thread commits on its own (no close, no explicit flush): a reader sees the rows.
+
+    How soon (within the flush interval) depends on the thread being scheduled: `vpigeon
+    bench timing` measures the flush delay; here a generous deadline only bounds the wait.
+    """
     import time
     ring, log = _log(tmp_path)
     log.start()
     for k in range(5):
         _fill(ring, k)
-    time.sleep(0.3)  # 6 flush intervals
-    assert len(read_frames(tmp_path / "s.sqlite")["frame_id"]) == 5  # visible before close
+    deadline = time.monotonic() + 30.0
+    seen = 0
+    while seen < 5 and time.monotonic() < deadline:
+        time.sleep(0.01)
+        seen = len(read_frames(tmp_path / "s.sqlite")["frame_id"])
+    assert seen == 5  # visible before close
     log.event("error", 4, {"what": "test"})
     log.close()
+    assert [e["kind"] for e in read_events(tmp_path / "s.sqlite")] == ["error"]
 
 
 def test_ring_overrun_is_counted_never_blocks():
