@@ -17,6 +17,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "bridge": ("benchmarks.bridge_pty", "sync-device round trips over a pty / sim:// and send_pulse cost"),
     "simavr": ("benchmarks.bridge_simavr", "sync-device round trips in simulated time under simavr"),
     "render": ("benchmarks.render_speed", "headless render time per frame"),
+    "timing": ("benchmarks.timing_targets", "the timing targets kept out of the tests (clock, flush, simavr, stall)"),
 }
 
 
