@@ -14,6 +14,9 @@ from helpers.loop import make_rig
 from vpigeon.errors import VPigeonError
 
 
+pytestmark = pytest.mark.timing_sensitive
+
+
 class Applier:
     """Applies the loop's queued commands every few ms, the way RigLoop.run does between slots."""
 

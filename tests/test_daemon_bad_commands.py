@@ -20,6 +20,9 @@ from controller.control import request
 from helpers.daemon import start_daemon, stop_daemon, wait_frames, wait_socket, write_config
 
 
+pytestmark = pytest.mark.timing_sensitive
+
+
 def _trials(tmp: Path) -> dict[str, Path]:
     from model_export import container
     from model_export.synth import synthesize

@@ -33,6 +33,8 @@ from firmware_bridge import messages as m
 from firmware_bridge.clocksync import ClockSync, PingSample
 from firmware_bridge.codec import FrameDecoder
 
+pytestmark = pytest.mark.timing_sensitive
+
 FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
 SIMAVR = FW_DIR / "build" / "vpigeon-simavr"
 CPU_HZ = 16_000_000
@@ -243,7 +245,6 @@ def ping_samples(device, n: int) -> list[PingSample]:
     return samples
 
 
-@pytest.mark.timing_sensitive
 def test_ping_pong_clock_sync_converges(device):
     """The firmware's PONG stamps feed a ClockSync that converges. How tight it gets
     (min RTT, uncertainty < 5 ms, drift, PONGs inside their round trips) depends on the host

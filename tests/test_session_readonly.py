@@ -11,11 +11,16 @@ import json
 import signal
 from pathlib import Path
 
+import pytest
+
 from conftest import require_egl
 from controller.cli_replay import main as replay_main
 from controller.cli_session import main as session_main
 from controller.session_read import read_frames, summarize
 from helpers.daemon import start_daemon, stop_daemon, wait_frames, wait_socket, write_config
+
+
+pytestmark = pytest.mark.timing_sensitive
 
 
 def _files(session: Path) -> dict[str, str]:
