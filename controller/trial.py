@@ -57,9 +57,10 @@ def load_trial(path: str | Path, sequence: int = 0) -> Trial:
         raise DataFormatError(f"{path}: playback reads .npz containers only",
                               hint=f"convert it first: vpigeon convert {path} --out trial.npz")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            if not hasattr(z, "files"):
-                raise DataFormatError(f"{path}: a single .npy array, not a mocap container (.npz)")
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise DataFormatError(f"{path}: a single .npy array, not a mocap container (.npz)")
+        with z:
             if "format" not in z or str(z["format"]) != "vpigeon-mocap":
                 raise DataFormatError(f"{path}: key 'format' is "
                                       f"{str(z['format']) if 'format' in z else None!r}, not 'vpigeon-mocap'")

@@ -133,3 +133,25 @@ def test_any_request_is_either_valid_or_a_command_error(cmd, args):
         assert ARGS[key].rule(value) == value
         if isinstance(value, float):
             assert math.isfinite(value)
+
+
+@settings(max_examples=200, deadline=None)
+@given(args=st.dictionaries(st.sampled_from(["mode", "seed", "trial", "model_step"]), _JSON, max_size=4))
+def test_resolve_mode_raises_only_vpigeon_errors(args):
+    from helpers.loop import make_rig
+    loop, *_ = make_rig()
+    try:
+        mode, seed, trial = loop.resolve_mode(args)
+    except VPigeonError:
+        return
+    assert mode in MODE_CODES and 0 <= seed < 2**63
+
+
+def test_resolve_mode_names_the_damaged_trial(tmp_path):
+    from helpers.loop import make_rig
+    loop, *_ = make_rig()
+    half = tmp_path / "half.npz"
+    half.write_bytes(b"PK\x03\x04" + b"\0" * 40)  # a zip header and nothing else: half copied
+    for path in (half, tmp_path / "missing.npz", tmp_path):
+        with pytest.raises(VPigeonError, match=str(path.name)):
+            loop.resolve_mode({"mode": "playback", "trial": str(path)})
