@@ -46,7 +46,8 @@ def test_ack_timestamps_agree_with_the_pin_edges():
         assert pins[a.frame_id].end_us - pins[a.frame_id].start_us == 1000
         true_ns = tr.device.host_ns_at(a.device_us)
         assert abs(a.host_ns - true_ns) <= client.clock_sync.uncertainty_ns + 200_000
-        assert a.rx_host_ns > a.host_ns
+        assert a.rx_host_ns > true_ns  # the edge happened before its ACK arrived (the mapped time may
+        # lie up to the map's uncertainty either side: 0.5 ms after rx_host_ns was seen under load)
     assert client.drain_missing() == []
 
 
