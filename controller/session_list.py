@@ -12,7 +12,7 @@ import datetime
 import json
 from pathlib import Path
 
-from controller.session_ro import connect_ro
+from controller.session_log import connect
 from controller.session_stats import late_threshold_ns, modes_played, session_end
 from vpigeon.errors import SessionError
 
@@ -51,7 +51,7 @@ def parse_day(text: str) -> datetime.date:
 def started_on(path: Path, day: datetime.date) -> bool:
     """True when the session at ``path`` started on ``day`` (local time); False if unreadable."""
     try:
-        db = connect_ro(path)
+        db = connect(path, read_only=True)
     except SessionError:
         return False
     try:
@@ -68,7 +68,7 @@ def started_on(path: Path, day: datetime.date) -> bool:
 def session_row(path: Path) -> dict:
     """The list's facts of one session (``error`` set when it cannot be read)."""
     try:
-        db = connect_ro(path)
+        db = connect(path, read_only=True)
     except SessionError as exc:
         return {"path": str(path), "error": str(exc)}
     try:

@@ -15,6 +15,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 from tqdm import tqdm
 
 # tqdm's monitor thread (started by progress bars in the training tests) wakes every
@@ -22,9 +23,21 @@ from tqdm import tqdm
 # full-suite run once caught a 2.1 kB transient from it. Tests never need the monitor.
 tqdm.monitor_interval = 0
 
+# No Hypothesis deadline anywhere: a deadline is a timing assertion, and on a loaded 2-core
+# machine single examples of the slower properties took over the default 200 ms. Examples
+# are still derandomised per test only where a test asks for it.
+settings.register_profile("vpigeon", deadline=None)
+settings.load_profile("vpigeon")
+
 DATA_DIR = Path(__file__).parent / "data"
 SAMPLE_BVH = DATA_DIR / "blender-rig-walk-24fps.bvh"
 SAMPLE_BVH_SEGMENTS = "body=pelvis,head=face,left_foot=foot.L,right_foot=foot.R"
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "timing_sensitive: runs in real time (threads, processes, the simulator); "
+        ".ci/run runs these a second time under two CPU burners")
 
 
 def in_ci() -> bool:
@@ -76,3 +89,17 @@ def run_xvfb(screen: str = "640x480x24"):
 @pytest.fixture
 def sample_bvh() -> Path:
     return SAMPLE_BVH
+
+
+@pytest.fixture(scope="session")
+def rig_bundle(tmp_path_factory) -> Path:
+    """A small 2-layer CRBM (16/20 hidden) exported by the real exporter, for the RuntimeModel.
+
+    Small so that the timing-sensitive daemon tests hold on a loaded 2-core CI
+    machine; the bundled paper-size default is tested in test_daemon_default_bundle.py.
+    """
+    from model_export.export import export_model
+    from helpers.models import random_model
+    out = tmp_path_factory.mktemp("bundle") / "b"
+    export_model(random_model(seed=5, scale1=0.05), out, weights="float32")
+    return out

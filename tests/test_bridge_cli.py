@@ -17,8 +17,7 @@ from firmware_bridge.host import SyncClient
 from vpigeon import cli
 from vpigeon.errors import DeviceError
 
-from bridge_helpers import build_fw_host
-from usb_fakes import FakeBackend, FakeUsbDevice
+from helpers.bridge import FakeBackend, FakeUsbDevice, build_fw_host
 
 
 def test_device_is_registered_in_the_cli():

@@ -11,9 +11,10 @@ from firmware_bridge import messages as m
 from firmware_bridge.host import SyncClient
 from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.transports.sim import SimTransport
+from helpers.bridge import accounted, run_frames, wait_for
 from vpigeon.errors import DeviceError
 
-from bridge_helpers import accounted, run_frames, wait_for
+from helpers.bridge import accounted, run_frames, wait_for
 
 
 def test_client_implements_the_rig_protocols():
@@ -48,7 +49,8 @@ def test_ack_timestamps_agree_with_the_pin_edges():
         assert pins[a.frame_id].end_us - pins[a.frame_id].start_us == 1000
         true_ns = tr.device.host_ns_at(a.device_us)
         assert abs(a.host_ns - true_ns) <= client.clock_sync.uncertainty_ns + 200_000
-        assert a.rx_host_ns > a.host_ns
+        assert a.rx_host_ns > true_ns  # the edge happened before its ACK arrived (the mapped time may
+        # lie up to the map's uncertainty either side: 0.5 ms after rx_host_ns was seen under load)
     assert client.drain_missing() == []
 
 

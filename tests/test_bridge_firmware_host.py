@@ -6,6 +6,7 @@ and skips locally / fails in CI when the C toolchain is missing.
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,7 @@ from firmware_bridge import messages as m
 from firmware_bridge.host import SyncClient
 from firmware_bridge.pulses import PulseStatus
 
-from bridge_helpers import FwHost, accounted, build_fw_host, run_frames, wait_for
+from helpers.bridge import FwHost, accounted, build_fw_host, run_frames, wait_for
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ from firmware_bridge.host import SyncClient
 from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.transports.sim import SimTransport
 
-from bridge_helpers import FwHost, accounted, build_fw_host, wait_for
+from helpers.bridge import FwHost, accounted, build_fw_host, wait_for
 
 S = PulseStatus
 

@@ -21,8 +21,7 @@ from firmware_bridge.host import SyncClient
 from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.transports import DisconnectedError, TransportError, open_transport
 from firmware_bridge.transports.usb_bulk import parse_usb_url
-from bridge_helpers import accounted
-from usb_fakes import PID, VID, FakeBackend, FakeUsbDevice, endpoint
+from helpers.bridge import PID, VID, FakeBackend, FakeUsbDevice, accounted, endpoint
 
 def read_one(tr, timeout_s: float = 3.0):
     dec = FrameDecoder(synced=True)

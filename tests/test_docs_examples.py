@@ -14,7 +14,7 @@ import sys
 import pytest
 
 from docs_blocks import all_blocks, make_workdir, run_block, shell_blocks
-from test_daemon_helpers import require_egl
+from conftest import require_egl
 
 #: (file, first line of the block) of every shell block that CI does not run
 NOT_RUN = {
