@@ -37,7 +37,7 @@ from typing import Any, Callable
 from controller.interfaces import ContentSource
 from controller.modes import ContentEngine
 from controller.realtime import controlled_collect
-from controller.records import MODE_NAMES, FrameRing
+from controller.records import FrameRing
 from controller.schedule import FrameSchedule
 from vpigeon.errors import VPigeonError
 
@@ -109,7 +109,8 @@ class SessionRun:
     info: dict = dataclasses.field(default_factory=dict)
     lead_slots: int = 3  # slot 0 is due this many periods after the session is ready
     after_drop: bool = False  # the next slot follows a drop batch: show it even if late
-    mode: int = 0  # Mode code of the latest slot shown or dropped
+    mode: str = "blank"  # the mode the session is in (the latest change accepted) ...
+    mode_from: int = 0  # ... from this slot on (a change applies at a slot the content reaches)
     start_args: dict = dataclasses.field(default_factory=dict)
 
     def begin(self, now_ns: int) -> None:
@@ -234,6 +235,7 @@ class RigLoop:
         run = self.run_
         run.event("mode", {"mode": mode, "seed": seed, "trial": trial_arg, "model_step": model_step},
                   frame_id=slot)
+        run.mode, run.mode_from = mode, slot
         cmd = self._pending.pop(request_id, None)
         if cmd is not None and cmd.reply is not None:
             cmd.reply({"ok": True, "state": self.state.value, "mode": mode, "frame": slot})
@@ -335,7 +337,7 @@ class RigLoop:
         out = {"state": self.state.value, "sessions_done": self.sessions_done}
         if run is not None:
             out.update(frame=run.k, presented=run.presented, dropped=run.dropped,
-                       mode=MODE_NAMES.get(run.mode, "?"), session=run.info.get("path", ""),
+                       mode=run.mode, mode_from_frame=run.mode_from, session=run.info.get("path", ""),
                        render_ahead=run.render_ahead)
         elif self.last_session:
             out["last_session"] = self.last_session

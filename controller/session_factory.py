@@ -134,7 +134,7 @@ class SessionFactory:
         ring = FrameRing(cfg.loop.ring_records)
         seconds = args.get("seconds")
         stop_at = int(round(float(seconds) * cfg.display.refresh_hz)) if seconds else None
-        run = SessionRun(ring=ring, schedule=schedule, stop_at=stop_at, mode=int(Mode.parse(mode)),
+        run = SessionRun(ring=ring, schedule=schedule, stop_at=stop_at, mode=Mode.parse(mode).label,
                          start_args=dict(args))
         if self.content is not None and cfg.loop.render_ahead > 0:
             self.content.start(mode, seed, trial)

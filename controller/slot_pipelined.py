@@ -255,7 +255,6 @@ class PipelinedStepper:
         run.ring.world_pos_mm[r] = ring.world_pos_mm[i]
         run.ring.world_rot[r] = ring.world_rot[i]
         run.ring.commit()
-        run.mode = int(ring.mode[i])
 
     def _wait_for_content(self, slot: int) -> None:
         """Block until slot ``slot``'s content exists (only after a stall longer than the buffer)."""

@@ -53,6 +53,7 @@ class SerialStepper:
         self.engine.set_mode(mode, seed, trial)
         run.event("mode", {"mode": mode, "seed": seed, "trial": args.get("trial"),
                            "model_step": self.engine.steps})
+        run.mode, run.mode_from = mode, run.k
         return {"mode": mode, "frame": run.k}
 
     def step(self) -> None:
@@ -84,7 +85,6 @@ class SerialStepper:
                    render_done, presented, pulse)
         fill_content(run.ring, i, engine, DropReason.NONE, patch, pulse_status_code(status))
         run.ring.commit()
-        run.mode = engine.mode
         run.patch_on = not patch
         run.presented += 1
         run.k = k + 1
@@ -116,7 +116,6 @@ class SerialStepper:
                    NO_TIME, NO_TIME, NO_TIME, NO_TIME)
         fill_content(run.ring, i, engine, DropReason.MISSED, False, PULSE_NOT_ASKED)
         run.ring.commit()
-        run.mode = engine.mode
         run.dropped += 1
         run.k = k + 1
 

@@ -29,7 +29,7 @@ class Applier:
     def _run(self):
         while not self._stop.wait(0.005):
             if not self.paused:
-                self.loop._apply_commands()
+                self.loop.apply_commands()
 
     def close(self):
         self._stop.set()
@@ -164,7 +164,7 @@ def test_a_slow_loop_times_out_one_client_while_others_are_answered(tmp_path):
             assert request(server.path, "status")["state"] == "idle"  # not blocked by the pending start
             reply = waiting.reply()
             assert not reply["ok"] and "did not apply" in reply["error"]
-            loop._apply_commands()  # the late reply to the timed-out request is dropped
+            loop.apply_commands()  # the late reply to the timed-out request is dropped
             waiting.sendall(b'{"cmd": "status"}\n')
             assert waiting.reply()["state"] == "running"
     finally:
