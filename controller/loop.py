@@ -287,10 +287,20 @@ class RigLoop:
     def _end_log(self, run: SessionRun, why: str) -> None:
         run.event("session_end", {"reason": why, "frames": run.k, "dropped": run.dropped})
         if run.log is not None:
+            self._settle_pulses()
             counters = getattr(self.device, "counters", None)
             if counters is not None:
                 run.log.set_meta("device_counters", counters())
             run.log.close()
+
+    def _settle_pulses(self, timeout_ns: int = 500_000_000) -> None:
+        """Before the log closes: let the last pulses' ACKs (or their timeouts) arrive, <= 0.5 s."""
+        counters = getattr(self.device, "counters", None)
+        if counters is None:
+            return
+        deadline = self.clock.now_ns() + timeout_ns
+        while counters().get("pending_acks", 0) and self.clock.now_ns() < deadline:
+            self.clock.sleep_until_ns(self.clock.now_ns() + 2_000_000)
 
     # -- running -------------------------------------------------------------
     def run(self) -> None:

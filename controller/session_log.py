@@ -30,6 +30,7 @@ from pathlib import Path
 
 
 from controller.realtime import Role, step_down
+from firmware_bridge.pulses import PulseStatus
 from controller.records import COL_PRESENTED, FLAG_COLUMNS, TIME_COLUMNS, FrameRing
 from vpigeon.errors import SessionError
 
@@ -51,7 +52,14 @@ CREATE TABLE IF NOT EXISTS events (
 """
 _INSERT = (f"INSERT OR REPLACE INTO frames ({', '.join(TIME_COLUMNS + FLAG_COLUMNS + POSE_COLUMNS)}) "
            f"VALUES ({', '.join('?' * (len(TIME_COLUMNS) + len(FLAG_COLUMNS) + len(POSE_COLUMNS)))})")
-_JOIN_ACK = "UPDATE frames SET device_pulse_us = ?, device_pulse_host_ns = ? WHERE frame_id = ?"
+_JOIN_ACK = (f"UPDATE frames SET device_pulse_us = ?, device_pulse_host_ns = ?, pulse_status = CASE "
+             f"WHEN pulse_status = {int(PulseStatus.SENT)} THEN {int(PulseStatus.ACKED)} ELSE pulse_status END "
+             "WHERE frame_id = ?")
+#: a SENT pulse's later outcome (no ACK, BUSY, link down...) replaces SENT in its frame's row
+_JOIN_OUTCOME = f"UPDATE frames SET pulse_status = ? WHERE frame_id = ? AND pulse_status = {int(PulseStatus.SENT)}"
+_FRAME_EXISTS = "SELECT 1 FROM frames WHERE frame_id = ?"
+#: how often the writer stores the sync device's counters in ``meta.device_counters`` (kill -9 keeps them)
+COUNTERS_EVERY_S = 5.0
 _JOIN_PD = ("UPDATE frames SET photodiode_us = ?, photodiode_host_ns = ? WHERE frame_id = ("
             "SELECT frame_id FROM frames WHERE presented_ns >= 0 AND presented_ns <= ? "
             "AND patch_on = ? AND dropped = 0 AND photodiode_host_ns IS NULL "
@@ -131,10 +139,13 @@ class SessionLog:
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._pending_acks: list = []
         self._pending_pd: list = []
+        self._pending_outcomes: list = []  # (frame_id, PulseStatus, None, flushes waited)
+        self._counters_due = 0.0
         self._last_presented_ns = -1
         self.frames_written = 0
         self.unjoined_acks = 0
         self.unjoined_photodiode = 0
+        self.unjoined_outcomes = 0
         self._stop = threading.Event()
         self._final = False
         self._link_counts: dict[str, int] = {}
@@ -166,7 +177,8 @@ class SessionLog:
             self._final = True
             self.flush()
         stats = {"frames_written": self.frames_written, "ring_overruns": self.ring.overruns,
-                 "unjoined_acks": self.unjoined_acks, "unjoined_photodiode": self.unjoined_photodiode}
+                 "unjoined_acks": self.unjoined_acks, "unjoined_photodiode": self.unjoined_photodiode,
+                 "unjoined_pulse_outcomes": self.unjoined_outcomes}
         with self._db:
             self._db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", ("log_stats", json.dumps(stats)))
         self._db.close()
@@ -218,6 +230,12 @@ class SessionLog:
         if hasattr(src, "drain_photodiode"):
             self._pending_pd.extend((int(r[0]), int(r[1]), _host_or_none(r[2]), 0)
                                     for r in src.drain_photodiode())
+        if hasattr(src, "drain_missing"):
+            self._pending_outcomes.extend((int(r[0]), int(r[1]), None, 0) for r in src.drain_missing())
+        counters = getattr(src, "counters", None)
+        if counters is not None and time.monotonic() >= self._counters_due:
+            self._counters_due = time.monotonic() + COUNTERS_EVERY_S
+            self.set_meta("device_counters", counters())
         link = getattr(src, "link", None)
         counts = getattr(link, "counters", None)
         if counts is not None:  # SyncClient: log each disconnect / reconnect since the last flush
@@ -245,6 +263,12 @@ class SessionLog:
             if cur.rowcount == 0:
                 self.unjoined_photodiode += 1
         self._pending_pd = self._expire(keep, "unjoined_photodiode")
+        keep = []
+        for frame_id, status, _, age in self._pending_outcomes:
+            cur = self._db.execute(_JOIN_OUTCOME, (status, frame_id))
+            if cur.rowcount == 0 and self._db.execute(_FRAME_EXISTS, (frame_id,)).fetchone() is None:
+                keep.append((frame_id, status, None, age + 1))  # its frame is not logged yet
+        self._pending_outcomes = self._expire(keep, "unjoined_outcomes")
 
     def _expire(self, pending: list, counter: str) -> list:
         """Give up on records pending for ~10 s of flushes (or all of them on the last flush)."""
