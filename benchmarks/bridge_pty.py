@@ -96,12 +96,14 @@ def measure_link(url_or_transport, pings: int, pulses: int) -> dict:
             client.send_pulse(i)
             time.sleep(1 / 120)
         deadline = time.monotonic() + 2
-        while client.counters()["acked"] < pulses and time.monotonic() < deadline:
+        while client.counters()["pending_acks"] and time.monotonic() < deadline:
             time.sleep(0.01)
         acks = client.drain_acks()
+        missing = client.drain_missing()
     return {"ping_rtt_us": _stats_us(rtt_ns),
             "pulse_ack_us": _stats_us([a.rx_host_ns - sent_ns[a.frame_id] for a in acks]),
-            "acked": len(acks), "pulses": pulses}
+            "acked": len(acks), "pulses": pulses,
+            "missing": {st.name.lower(): sum(1 for p in missing if p.status is st) for st in {p.status for p in missing}}}
 
 
 def send_pulse_cpu_ns(calls: int, connected: bool) -> float:

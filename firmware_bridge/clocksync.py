@@ -94,10 +94,19 @@ class ClockSync:
         self._samples: deque[PingSample] = deque(maxlen=window)
         self._fit: _Fit | None = None
         self._lock = threading.Lock()
+        #: which device clock the fit is for: +1 on every reset (a reconnect, a reboot)
+        self.epoch = 0
+        self._previous: tuple[int, _Fit | None] = (-1, None)  # the last epoch's final fit
 
     def reset(self) -> None:
-        """Drop all samples (the device rebooted, its clock restarted)."""
+        """Drop all samples (a new connection; the device may have rebooted, its clock restarted).
+
+        The final fit of the epoch that ends is kept, so times recorded in it can
+        still be mapped (``to_host_ns(t, epoch)``); older epochs map to -1.
+        """
         with self._lock:
+            self._previous = (self.epoch, self._fit)
+            self.epoch += 1
             self._samples.clear()
             self._fit = None
 
@@ -133,12 +142,28 @@ class ClockSync:
         min_rtt = samples[0].rtt_ns
         return _Fit(dev_ref, host_ref, float(slope), float(intercept), min_rtt / 2 + rms, min_rtt, len(best))
 
-    def to_host_ns(self, device_us: int) -> int:
-        """Host monotonic ns at device time ``device_us`` (unwrapped); -1 before the first sample."""
+    def to_host_ns(self, device_us: int, epoch: int | None = None) -> int:
+        """Host monotonic ns at device time ``device_us`` (unwrapped); -1 before the first sample.
+
+        With ``epoch`` (the :attr:`epoch` when ``device_us`` was received) a time
+        from an earlier device clock is mapped with that clock's final fit, or -1
+        when that is gone: never across a reboot with the wrong fit.
+        """
         f = self._fit
+        if epoch is not None and epoch != self.epoch:
+            prev_epoch, f = self._previous
+            if prev_epoch != epoch:
+                return -1
         if f is None:
             return -1
         return f.host_ref_ns + int(f.intercept_ns + f.ns_per_us * (device_us - f.dev_ref_us))
+
+    def to_device_us(self, host_ns: int) -> int:
+        """Device time (unwrapped µs) at host monotonic ``host_ns``; -1 before the first sample."""
+        f = self._fit
+        if f is None:
+            return -1
+        return f.dev_ref_us + int((host_ns - f.host_ref_ns - f.intercept_ns) / f.ns_per_us)
 
     @property
     def uncertainty_ns(self) -> float:

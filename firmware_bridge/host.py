@@ -26,12 +26,16 @@ from typing import NamedTuple
 from firmware_bridge import messages as m
 from firmware_bridge.clocksync import ClockSync
 from firmware_bridge.hostlink import Link
+from firmware_bridge.linkevents import LinkEvent
 from firmware_bridge.pulses import IMMEDIATE, LATER, MissingPulse, PulseStatus
 from firmware_bridge.transports import DisconnectedError, Transport, open_transport
 from vpigeon.errors import DeviceError
 
 #: records held for the drains (2048 ACKs: 17 s at 120 Hz)
-ACK_QUEUE, PHOTODIODE_QUEUE, EVENT_QUEUE = 2048, 2048, 256
+ACK_QUEUE, PHOTODIODE_QUEUE, EVENT_QUEUE, LINK_EVENT_QUEUE = 2048, 2048, 256, 256
+#: what the host configures unless told otherwise: the protocol defaults, but a HEARTBEAT every
+#: 100 ms, so that the default liveness timeout (three heartbeats) catches a hung device in 0.3 s
+DEFAULT_CONFIG = m.Config(heartbeat_ms=100)
 
 
 class AckRecord(NamedTuple):
@@ -67,7 +71,7 @@ class SyncClient:
     url_or_transport : str or Transport
         A transport URL (:func:`firmware_bridge.transports.open_transport`) or an unopened transport.
     config : messages.Config
-        Sent on every (re)connect.
+        Sent on every (re)connect (default :data:`DEFAULT_CONFIG`).
     clock : Clock, optional
         Host monotonic clock (``now_ns()``).
     ping_interval_s : float
@@ -76,20 +80,29 @@ class SyncClient:
         A pulse without ACK after this long is ``NO_ACK``.
     connect_timeout_s : float
         How long one connect attempt waits for INFO.
+    liveness_timeout_ms : float, optional
+        Nothing valid from the device for this long: link down (``LINK_TIMEOUT``), reconnect.
+        Default three heartbeat intervals (0.3 s with the default config); 0 = never.
+    max_pulse_delay_ms : float
+        With firmware >= 0.2 every pulse carries a deadline this far past its send time
+        (device clock); the device refuses it (``LATE``) rather than emit it later.
     """
 
     def __init__(self, url_or_transport, config: m.Config | None = None, clock=None, ping_interval_s: float = 1.0,
-                 ack_timeout_ms: float = 500.0, connect_timeout_s: float = 3.0, **transport_kwargs):
+                 ack_timeout_ms: float = 500.0, connect_timeout_s: float = 3.0,
+                 liveness_timeout_ms: float | None = None, max_pulse_delay_ms: float = 4.0, **transport_kwargs):
         t = url_or_transport
         transport: Transport = open_transport(t, **transport_kwargs) if isinstance(t, str) else t
-        self.config = config or m.Config()
+        self.config = config or DEFAULT_CONFIG
         self.clock = clock or _MonotonicClock()
         self.link = Link(transport, self, self.config, self.clock, ping_interval_s, ack_timeout_ms,
-                         connect_timeout_s)
-        self._ack_q: deque[tuple[int, int, int]] = deque(maxlen=ACK_QUEUE)
-        self._pd_q: deque[tuple[int, int, int]] = deque(maxlen=PHOTODIODE_QUEUE)
+                         connect_timeout_s, liveness_timeout_ms, max_pulse_delay_ms)
+        self._write_pulse = self.link.writer.write_pulse
+        self._ack_q: deque[tuple[int, int, int, int]] = deque(maxlen=ACK_QUEUE)
+        self._pd_q: deque[tuple[int, int, int, int]] = deque(maxlen=PHOTODIODE_QUEUE)
         self._events: deque[m.Message] = deque(maxlen=EVENT_QUEUE)
-        self._overflow = [0, 0, 0]  # acks, photodiode, events dropped from full queues
+        self._link_events: deque[LinkEvent] = deque(maxlen=LINK_EVENT_QUEUE)
+        self._overflow = [0, 0, 0, 0]  # acks, photodiode, events, link events dropped from full queues
         self._pulse_counts = [0] * len(PulseStatus)  # immediate outcomes (loop thread only)
         self._started = self._closed = False
 
@@ -178,7 +191,7 @@ class SyncClient:
         ``WOULD_BLOCK``, ``CONTENDED``, ``QUEUE_FULL``, ``CLOSED``); a pulse not
         sent now is never sent later.
         """
-        status = self.link.write_pulse(frame_id)
+        status = self._write_pulse(frame_id)
         self._pulse_counts[status] += 1
         return status
 
@@ -193,30 +206,49 @@ class SyncClient:
             hook(patch_on, host_ns)
 
     # --- LinkListener (called by the link's reader thread) ---------------
-    def on_ack(self, frame_id: int, device_us: int, rx_ns: int) -> None:
-        _bounded_append(self._ack_q, (frame_id, device_us, rx_ns), self._overflow, 0)
+    def on_ack(self, frame_id: int, device_us: int, rx_ns: int, epoch: int) -> None:
+        _bounded_append(self._ack_q, (frame_id, device_us, rx_ns, epoch), self._overflow, 0)
 
-    def on_photodiode(self, edge: int, device_us: int, count: int) -> None:
-        _bounded_append(self._pd_q, (edge, device_us, count), self._overflow, 1)
+    def on_photodiode(self, edge: int, device_us: int, count: int, epoch: int) -> None:
+        _bounded_append(self._pd_q, (edge, device_us, count, epoch), self._overflow, 1)
 
     def on_message(self, msg: m.Message) -> None:
         _bounded_append(self._events, msg, self._overflow, 2)
 
+    def on_link_event(self, event: LinkEvent) -> None:
+        _bounded_append(self._link_events, event, self._overflow, 3)
+
     # --- consumers (off the real-time path) ------------------------------
     def drain_acks(self) -> list[AckRecord]:
-        """ACKs received since the last call, oldest first."""
+        """ACKs received since the last call, oldest first.
+
+        ``host_ns`` maps the device time with the clock sync of the device clock it
+        came in (-1 when that fit is gone: never across a reboot with the wrong one).
+        """
         out, q, to_host = [], self._ack_q, self.clock_sync.to_host_ns
         while q:
-            fid, dev_us, rx_ns = q.popleft()
-            out.append(AckRecord(fid, dev_us, to_host(dev_us), rx_ns))
+            fid, dev_us, rx_ns, epoch = q.popleft()
+            out.append(AckRecord(fid, dev_us, to_host(dev_us, epoch), rx_ns))
         return out
 
     def drain_photodiode(self) -> list[PhotodiodeRecord]:
-        """Photodiode edges received since the last call, oldest first."""
+        """Photodiode edges received since the last call, oldest first (mapped like ``drain_acks``)."""
         out, q, to_host = [], self._pd_q, self.clock_sync.to_host_ns
         while q:
-            edge, dev_us, count = q.popleft()
-            out.append(PhotodiodeRecord(edge, dev_us, to_host(dev_us), count))
+            edge, dev_us, count, epoch = q.popleft()
+            out.append(PhotodiodeRecord(edge, dev_us, to_host(dev_us, epoch), count))
+        return out
+
+    def drain_link_events(self) -> list[LinkEvent]:
+        """Link changes since the last call: ``(kind, first_frame_id, host_ns, detail)``, oldest first.
+
+        ``kind`` is a :class:`~firmware_bridge.linkevents.LinkEventKind` (``.value`` is the
+        session log's kind: ``device_connect``, ``device_disconnect``, ``device_timeout``,
+        ``device_reboot``); ``first_frame_id`` the first frame whose pulse it affected.
+        """
+        out, q = [], self._link_events
+        while q:
+            out.append(q.popleft())
         return out
 
     def drain_events(self) -> list[m.Message]:
@@ -246,7 +278,7 @@ class SyncClient:
         out.update({"acked": later[PulseStatus.ACKED], "pending_acks": led.in_flight(),
                     "unexpected_acks": led.unexpected_acks, "overflow_missing": led.missing_overflow,
                     "overflow_acks": self._overflow[0], "overflow_photodiode": self._overflow[1],
-                    "overflow_events": self._overflow[2]})
+                    "overflow_events": self._overflow[2], "overflow_link_events": self._overflow[3]})
         out.update({"missing_" + s.name.lower(): later[s] for s in _LATER_KEYS})
         out.update({"crc_errors": d.crc_errors, "cobs_errors": d.cobs_errors, "short_frames": d.short_frames,
                     "overruns": d.overruns, "partial_frames": d.partial, "frames": d.frames,

@@ -1,39 +1,31 @@
-"""The link to one sync device: the conversation, the reader thread, and the one write path.
+"""The link to one sync device: the conversation and the reader thread.
 
 :class:`Link` owns the transport and everything said on it. Its reader
 thread (re)connects with the conversation of PROTOCOL.md section 7 (a lone
 ``0x00`` so the device's receiver is in sync, HELLO until INFO, version
 check, CONFIG until CONFIG_ACK, a burst of PINGs), then reads and dispatches
-replies until the transport reports a disconnect, and starts over with a
-bounded back-off. It resolves every PULSE written (the :class:`~firmware_bridge.
-pulses.PulseLedger`) and reports what its owner needs through the small
-:class:`LinkListener` Protocol -- the only seam between the link and
-:class:`firmware_bridge.host.SyncClient`.
-
-Writes: every message gets its ``seq`` and goes out under one short write
-lock (seq allocation + encode + one write), so the device sees the seq in
-wire order. :meth:`Link.write_pulse` -- the loop thread's path -- takes that
-lock without waiting (``acquire(blocking=False)``): a pulse that finds the
-lock held, the link down or the OS buffer full is not sent, and its
-:class:`~firmware_bridge.pulses.PulseStatus` says why. So that it never
-finds the lock held in steady state, the loop thread is then the only
-writer: while pulses flow, the reader thread does not write its periodic
-clock-sync PING itself but asks for it, and the next pulse write carries the
-PING right behind the PULSE (one write, ``seq`` and ``seq + 1``; the PING's
-send time is the pulse's). The reader writes only during the handshake, at
-STOP, and PINGs when no pulse has gone out for ``PING_HANDOFF_NS``.
+replies, and starts over (bounded back-off) when the transport fails or the
+device falls silent for the liveness timeout. A device that rebooted with
+the port open (a HEARTBEAT without the configured bit, its clock going back
+or jumping ahead, an unsolicited INFO, a pulse refused NOT_CONFIGURED) gets
+the conversation again on the open port: CONFIG re-sent, clock sync from a
+new epoch. It resolves every pulse written (the :class:`~firmware_bridge.
+pulses.PulseLedger`) and reports to its owner only through the
+:class:`~firmware_bridge.linkevents.LinkListener` callbacks -- the one seam
+between the link and :class:`firmware_bridge.host.SyncClient`. All writes go
+through its :class:`~firmware_bridge.portwriter.PortWriter`.
 """
 
 from __future__ import annotations
 
 import threading
 from collections import deque
-from dataclasses import asdict, dataclass
-from typing import Protocol
 
 from firmware_bridge import messages as m
 from firmware_bridge.clocksync import ClockSync, PingSample, Unwrapper32
 from firmware_bridge.codec import FrameDecoder, SeqTracker
+from firmware_bridge.linkevents import LinkCounters, LinkEvent, LinkEventKind, LinkListener
+from firmware_bridge.portwriter import PortWriter
 from firmware_bridge.pulses import PulseLedger, PulseStatus
 from firmware_bridge.transports import DisconnectedError, Transport
 from vpigeon.errors import DeviceError
@@ -42,57 +34,17 @@ PING_BURST = 8
 HELLO_RESEND_S = 0.2
 #: the reader thread's read timeout: the cadence of ACK-timeout sweeps and PING checks
 READ_TIMEOUT_S = 0.05
-#: PING tokens awaiting their PONG (older ones are forgotten: lost PONGs)
-PINGS_OUTSTANDING = 64
-#: a PING is handed to the pulse writer while a pulse went out this recently; not taken so long: sent here
-PING_HANDOFF_NS = 100_000_000
-_DELIMITER = b"\x00"
+#: the read timeout while a PING is due within READ_TIMEOUT_S
+PING_POLL_S = 0.005
+#: between two HEARTBEATs the device clock may not run ahead of host time by more than this (else: rebooted)
+CLOCK_JUMP_NS = 1_000_000_000
+_PULSE_TYPES = (m.Pulse.TYPE, m.PulseBy.TYPE)
 
 
-@dataclass
-class LinkCounters:
-    """Link-level running totals (see :meth:`SyncClient.counters`)."""
+class DeviceSilentError(DisconnectedError):
+    """Nothing valid arrived from the device for the liveness timeout (a hung device, a dead link)."""
 
-    connects: int = 0
-    reconnects: int = 0
-    disconnects: int = 0
-    handshake_failures: int = 0
-    pulses_sent: int = 0
-    pulse_writes_torn: int = 0
-    pings_sent: int = 0
-    pings_with_pulse: int = 0
-    pongs: int = 0
-    unexpected_pongs: int = 0
-    heartbeats: int = 0
-    device_errors: int = 0
-    malformed_unknown_type: int = 0
-    malformed_bad_length: int = 0
-    wrong_direction: int = 0
-    seq_lost: int = 0
-    seq_duplicates: int = 0
-    photodiode_events: int = 0
-    photodiode_missed: int = 0
-    config_mismatch: int = 0
-    device_host_timeouts: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return asdict(self)
-
-
-class LinkListener(Protocol):
-    """What a :class:`Link` reports to its owner (called from the reader thread)."""
-
-    def on_ack(self, frame_id: int, device_us: int, rx_ns: int) -> None:
-        """The device ACKed the pulse of ``frame_id``: leading edge at ``device_us`` (unwrapped)."""
-        ...
-
-    def on_photodiode(self, edge: int, device_us: int, count: int) -> None:
-        """A photodiode edge (1 rising, 0 falling) at ``device_us``; ``count`` edges since boot."""
-        ...
-
-    def on_message(self, msg: m.Message) -> None:
-        """INFO, CONFIG_ACK, HEARTBEAT, STOPPED or ERROR as received."""
-        ...
+    default_hint = "the host reconnects when the device answers again; check the device and its cable"
 
 
 class Link:
@@ -110,24 +62,30 @@ class Link:
     ping_interval_s, ack_timeout_ms, connect_timeout_s : float
         Clock-sync PING period; a pulse without ACK after ``ack_timeout_ms`` is NO_ACK;
         INFO wait per connect attempt.
+    liveness_timeout_ms : float or None
+        Nothing valid from the device for this long: the link is down (0 = never). Default:
+        three heartbeat intervals of ``config`` (three PING intervals without heartbeats).
+    max_pulse_delay_ms : float
+        PULSE_BY deadline: the device emits a pulse only while it is at most this late.
     """
 
     def __init__(self, transport: Transport, listener: LinkListener, config: m.Config, clock,
-                 ping_interval_s: float = 1.0, ack_timeout_ms: float = 500.0, connect_timeout_s: float = 3.0):
+                 ping_interval_s: float = 1.0, ack_timeout_ms: float = 500.0, connect_timeout_s: float = 3.0,
+                 liveness_timeout_ms: float | None = None, max_pulse_delay_ms: float = 4.0):
         self.transport, self.listener, self.config, self.clock = transport, listener, config, clock
         self.connect_timeout_s = connect_timeout_s
         self.ack_timeout_ns = int(ack_timeout_ms * 1e6)
-        self.ping_interval_ns = int(ping_interval_s * 1e9)
+        if liveness_timeout_ms is None:
+            liveness_timeout_ms = 3 * (config.heartbeat_ms or ping_interval_s * 1000)
+        self.liveness_ns = int(liveness_timeout_ms * 1e6)
         self.ledger = PulseLedger()
         self.clock_sync = ClockSync()
         self.counters = LinkCounters()
+        self.writer = PortWriter(transport, clock, self.clock_sync, self.ledger, self.counters,
+                                 int(ping_interval_s * 1e9), int(max_pulse_delay_ms * 1000))
         self.decoder = FrameDecoder(synced=False)
         self.rx_seq = SeqTracker()
         self.unwrapper = Unwrapper32()
-        #: pulses may be written (handshake done, not lost, not closing); read without the lock
-        self.up = False
-        #: the status a pulse gets while ``up`` is False
-        self.down_status = PulseStatus.NO_DEVICE
         #: set while a handshake-complete link is held (for ``open(wait=True)``)
         self.connected = threading.Event()
         self.stopped = threading.Event()
@@ -138,20 +96,22 @@ class Link:
         #: the latest PING/PONG exchanges (newest last)
         self.ping_samples: deque[PingSample] = deque(maxlen=64)
         self._generation = 0
-        self._wlock = threading.Lock()
-        self._seq = 0
-        self._torn = False  # a write left part of a frame on the wire: the next write starts with 0x00
-        self._write_error: Exception | None = None
-        self._encoder = m.PulseEncoder()
-        self._token = 0
-        self._ping_h0: dict[int, int] = {}
-        self._next_ping_ns = 0
-        self._ping_request = -1  # token of a PING the next pulse write should carry
-        self._ping_request_ns = 0
-        self._last_pulse_ns = -(1 << 62)
+        self._last_rx_ns = 0
+        self._last_hb: tuple[int, int] | None = None  # (device µs unwrapped, host rx ns) of the last HEARTBEAT
+        self._reboot: str | None = None  # why a handler thinks the device rebooted
         self._pd_last_count = -1
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+
+    @property
+    def up(self) -> bool:
+        """Pulses may be written now."""
+        return self.writer.up
+
+    @property
+    def reader_native_id(self) -> int | None:
+        """The reader thread's kernel thread id (to give it a scheduling policy), or None before start."""
+        return self._thread.native_id if self._thread is not None else None
 
     # --- lifecycle ------------------------------------------------------------------
     def start(self) -> None:
@@ -163,11 +123,12 @@ class Link:
 
         Pulses still open afterwards are CLOSED. Never raises on I/O.
         """
-        with self._wlock:
-            self.up, self.down_status = False, PulseStatus.CLOSED
+        w = self.writer
+        with w.lock:
+            w.up, w.down_status = False, PulseStatus.CLOSED
         if self.connected.is_set():
             try:
-                self.send(m.Stop())
+                w.send(m.Stop())
                 self.stopped.wait(stop_wait_s)
             except DisconnectedError:
                 pass
@@ -178,98 +139,8 @@ class Link:
         self.connected.clear()
         self.ledger.resolve_all(PulseStatus.CLOSED)
 
-    @property
-    def reader_native_id(self) -> int | None:
-        """The reader thread's kernel thread id (to give it a scheduling policy), or None before start."""
-        return self._thread.native_id if self._thread is not None else None
-
-    # --- writing ----------------------------------------------------------------------
-    def write_pulse(self, frame_id: int) -> PulseStatus:
-        """Write the PULSE of ``frame_id`` now, from the calling thread; never waits, never raises on I/O.
-
-        A PING the reader thread asked for rides in the same write, right behind the PULSE.
-        """
-        if not self.up:
-            return self.down_status
-        lock = self._wlock
-        if not lock.acquire(False):
-            return PulseStatus.CONTENDED
-        try:
-            if not self.up:
-                return self.down_status
-            ledger = self.ledger
-            if ledger.full():
-                return PulseStatus.QUEUE_FULL
-            seq, token = self._seq, self._ping_request
-            wire = self._encoder.pulse(seq, frame_id)
-            if token >= 0:
-                wire = self._encoder.with_ping((seq + 1) & 0xFF, token)
-            t_ns = self.clock.now_ns()
-            slot = ledger.publish(frame_id, seq, t_ns)
-            n = self._write_nowait(wire)
-            sent = n >= m.PulseEncoder.PULSE_BYTES
-            ledger.complete(slot, sent)
-            if n <= 0:
-                return PulseStatus.DISCONNECTED if n < 0 else PulseStatus.WOULD_BLOCK
-            self._last_pulse_ns = t_ns
-            self._seq = (seq + 1) & 0xFF  # a torn frame's seq may have been seen
-            if token >= 0 and n > m.PulseEncoder.PULSE_BYTES:
-                self._seq = (seq + 2) & 0xFF
-                self._ping_request = -1
-                if n == len(wire):
-                    self._ping_h0[token] = t_ns
-                    self.counters.pings_with_pulse += 1
-            if not sent:
-                return PulseStatus.WOULD_BLOCK
-            self.counters.pulses_sent += 1
-            return PulseStatus.SENT
-        finally:
-            lock.release()
-
-    def _write_nowait(self, wire) -> int:
-        """Bytes of ``wire`` written now (0: buffer full, -1: link lost); a short write marks the wire torn."""
-        tr = self.transport
-        try:
-            if self._torn:
-                if tr.write_nowait(_DELIMITER) != 1:
-                    return 0
-                self._torn = False
-            n = tr.write_nowait(wire)
-        except DisconnectedError as exc:
-            self.up, self.down_status, self._write_error = False, PulseStatus.DISCONNECTED, exc
-            return -1
-        if 0 < n < len(wire):
-            self._torn = True
-            self.counters.pulse_writes_torn += 1
-        return n
-
-    def send(self, msg: m.Message) -> int:
-        """Encode with the next ``seq`` and write all of it, waiting if need be (not for the loop thread).
-
-        Returns the seq. Raises DisconnectedError.
-        """
-        with self._wlock:
-            seq = self._seq
-            wire = m.encode(msg, seq)
-            if type(msg) is m.Ping:
-                self._ping_h0[msg.token] = self.clock.now_ns()
-                self.counters.pings_sent += 1
-            if self._torn:
-                self.transport.write(_DELIMITER)
-                self._torn = False
-            self.transport.write(wire)
-            self._seq = (seq + 1) & 0xFF
-            return seq
-
     def send_ping(self) -> None:
-        """Send a PING now, from this thread (the connect burst, ``SyncClient.ping``)."""
-        self._token = (self._token + 1) & 0xFFFFFFFF
-        if len(self._ping_h0) > PINGS_OUTSTANDING:
-            self._ping_h0.clear()  # PONGs lost long ago
-        self._send_ping_token(self._token)
-
-    def _send_ping_token(self, token: int) -> None:
-        self.send(m.Ping(token))
+        self.writer.send_ping()
 
     # --- the reader thread ------------------------------------------------------------
     def _run(self) -> None:
@@ -284,56 +155,80 @@ class Link:
                 continue
             gen = self._generation
             try:
-                self._read_once(READ_TIMEOUT_S)
-                if self._write_error is not None:
-                    raise self._write_error
-                now = self.clock.now_ns()
-                self.ledger.sweep(now, self.ack_timeout_ns)
-                self._maybe_ping(now)
+                self._serve_once(gen)
             except DisconnectedError as exc:
-                self._lose(gen, exc)
+                self._lose(gen, exc, PulseStatus.DISCONNECTED, LinkEventKind.DISCONNECT)
 
-    def _maybe_ping(self, now_ns: int) -> None:
-        """When a PING is due: while pulses flow, ask the next pulse write to carry it; else send it now.
-
-        The loop thread is then the only writer while it pulses, so its
-        non-blocking lock never finds the reader holding it. A request no pulse
-        has taken within ``PING_HANDOFF_NS`` (the loop stopped) is sent here.
-        """
-        if self._ping_request >= 0:
-            if now_ns - self._ping_request_ns < PING_HANDOFF_NS:
-                return
-            with self._wlock:
-                token, self._ping_request = self._ping_request, -1
-            if token >= 0:
-                self._send_ping_token(token)
+    def _serve_once(self, gen: int) -> None:
+        # two timeouts only (a serial port's timeout change is a tcsetattr): a PING is at most 5 ms late
+        due_s = self.writer.ping_due_in_s(self.clock.now_ns())
+        got = self._read_once(READ_TIMEOUT_S if due_s >= READ_TIMEOUT_S else PING_POLL_S)
+        if self.writer.write_error is not None:
+            raise self.writer.write_error
+        now = self.clock.now_ns()
+        if self._reboot is not None:
+            self._resync(gen, now)
             return
-        if now_ns < self._next_ping_ns:
+        if not got and self.liveness_ns and now - self._last_rx_ns > self.liveness_ns:
+            # nothing is waiting to be read either: the device, not this thread, was silent
+            silent = DeviceSilentError(f"nothing from the device at {self.transport.url!r} for "
+                                       f"{(now - self._last_rx_ns) / 1e6:.0f} ms (liveness {self.liveness_ns / 1e6:.0f} ms)")
+            self._lose(gen, silent, PulseStatus.LINK_TIMEOUT, LinkEventKind.TIMEOUT)
             return
-        self._next_ping_ns = now_ns + self.ping_interval_ns
-        self._token = (self._token + 1) & 0xFFFFFFFF
-        if len(self._ping_h0) > PINGS_OUTSTANDING:
-            self._ping_h0.clear()  # PONGs lost long ago
-        if now_ns - self._last_pulse_ns < PING_HANDOFF_NS:
-            self._ping_request_ns = now_ns
-            self._ping_request = self._token
-        else:
-            self._send_ping_token(self._token)
+        self.ledger.sweep(now, self.ack_timeout_ns)
+        self.writer.maybe_ping(now)
 
-    def _lose(self, generation: int, exc: Exception) -> None:
+    def _first_affected(self) -> int:
+        """First frame an event affects: the oldest open pulse, else the one after the last asked."""
+        oldest = self.ledger.oldest_open_frame()
+        if oldest >= 0:
+            return oldest
+        last = self.writer.last_frame_asked
+        return last + 1 if last >= 0 else -1
+
+    def _event(self, kind: LinkEventKind, first_frame_id: int, detail: str) -> None:
+        self.listener.on_link_event(LinkEvent(kind, first_frame_id, self.clock.now_ns(), detail))
+
+    def _take_down(self, status: PulseStatus) -> tuple[int, int]:
+        """(lock held) No more pulses; open ones get ``status``. Returns (first affected frame, resolved)."""
+        w = self.writer
+        w.up = False
+        if w.down_status is not PulseStatus.CLOSED:
+            w.down_status = PulseStatus.DISCONNECTED
+        first = self._first_affected()
+        return first, self.ledger.resolve_all(status)
+
+    def _lose(self, generation: int, exc: Exception, status: PulseStatus, kind: LinkEventKind) -> None:
         """The link of ``generation`` failed: mark it down once, close the transport, resolve open pulses."""
-        with self._wlock:
+        with self.writer.lock:
             if generation != self._generation:
                 return
             self._generation += 1
-            self.up = False
-            if self.down_status is not PulseStatus.CLOSED:
-                self.down_status = PulseStatus.DISCONNECTED
             self.connected.clear()
             self.counters.disconnects += 1
-            self.last_error, self._write_error = exc, None
+            if kind is LinkEventKind.TIMEOUT:
+                self.counters.link_timeouts += 1
+            self.last_error = exc
             self.transport.close()
-            self.ledger.resolve_all(PulseStatus.DISCONNECTED)
+            first, n = self._take_down(status)
+        self._event(kind, first, f"{exc}; {n} pulses {status.name.lower()}")
+
+    def _resync(self, gen: int, now_ns: int) -> None:
+        """The device rebooted with the port open: the conversation again on the open port."""
+        reason, self._reboot = self._reboot, None
+        with self.writer.lock:
+            self.counters.reboots += 1
+            first, n = self._take_down(PulseStatus.REBOOTED)
+        self._event(LinkEventKind.REBOOT, first, f"{reason}; {n} pulses rebooted")
+        try:
+            self._handshake()
+        except DisconnectedError as exc:
+            self._lose(gen, exc, PulseStatus.DISCONNECTED, LinkEventKind.DISCONNECT)
+            return
+        except DeviceError as exc:  # it answers, but not the conversation: start over from the port
+            self._lose(gen, exc, PulseStatus.DISCONNECTED, LinkEventKind.DISCONNECT)
+            return
+        self._go_up()
 
     def _try_connect(self) -> bool:
         tr = self.transport
@@ -353,16 +248,25 @@ class Link:
                         pass
             tr.close()
             return False
-        with self._wlock:
-            if self._stop.is_set() or self.down_status is PulseStatus.CLOSED:
-                return True  # closing: connected for the STOP, but no pulses
-            if self.counters.connects:
-                self.counters.reconnects += 1
-            self.counters.connects += 1
-            self._next_ping_ns = self.clock.now_ns() + self.ping_interval_ns
-            self.connected.set()
-            self.up = True
+        if self.counters.connects:
+            self.counters.reconnects += 1
+        self.counters.connects += 1
+        self.connected.set()
+        self._go_up()
         return True
+
+    def _go_up(self) -> None:
+        w = self.writer
+        with w.lock:
+            if self._stop.is_set() or w.down_status is PulseStatus.CLOSED:
+                return  # closing: connected for the STOP, but no pulses
+            w.new_connection(self.clock.now_ns())
+            w.deadlines = (self.info.fw_major, self.info.fw_minor) >= m.PULSE_BY_SINCE
+            w.up = True
+            first = self._first_affected()
+        info = self.info
+        self._event(LinkEventKind.CONNECT, first, f"{self.transport.url} firmware "
+                    f"{info.fw_major}.{info.fw_minor}.{info.fw_patch} device 0x{info.device_id:08x}")
 
     def _handshake(self) -> None:
         self.decoder.reset(synced=False)
@@ -370,12 +274,12 @@ class Link:
         self.unwrapper.reset()
         self.clock_sync.reset()
         self.info = self.config_ack = None
-        self._ping_h0.clear()
+        self._last_hb, self._reboot = None, None
         self._pd_last_count = -1
         self.stopped.clear()
-        with self._wlock:
-            self._torn, self._ping_request = False, -1
-            self.transport.write(_DELIMITER)
+        with self.writer.lock:
+            self.writer.new_connection(self.clock.now_ns())
+            self.transport.write(b"\x00")
         self._await(lambda: self.info, m.Hello(), self.connect_timeout_s, "INFO")
         if self.info.proto_version != m.PROTO_VERSION:
             raise DeviceError(
@@ -384,10 +288,12 @@ class Link:
         self._await(lambda: self.config_ack, self.config, 1.0, "CONFIG_ACK")
         for _ in range(PING_BURST):
             pongs = self.counters.pongs
-            self.send_ping()
+            self.writer.send_ping()
             deadline = self.clock.now_ns() + 50_000_000
             while self.counters.pongs == pongs and self.clock.now_ns() < deadline:
                 self._read_once(0.01)
+        self._reboot = None  # what the handshake itself provoked (INFO, heartbeats before CONFIG)
+        self._last_rx_ns = self.clock.now_ns()
 
     def _await(self, got, msg: m.Message, timeout_s: float, what: str) -> None:
         clock = self.clock
@@ -400,17 +306,22 @@ class Link:
                                   hint="check the URL, baud rate and firmware (`vpigeon device ping --url URL`)")
             if now >= next_send or self.decoder.counters.partial != partial:
                 partial = self.decoder.counters.partial
-                self.send(msg)
+                self.writer.send(msg)
                 next_send = now + int(HELLO_RESEND_S * 1e9)
             self._read_once(0.02)
 
-    def _read_once(self, timeout_s: float) -> None:
+    def _read_once(self, timeout_s: float) -> bool:
+        """Read and dispatch what arrives within ``timeout_s``; True when a good frame came."""
         data = self.transport.read(timeout_s)
         if not data:
-            return
+            return False
         rx_ns = self.clock.now_ns()
-        for payload in self.decoder.feed(data):
+        payloads = self.decoder.feed(data)
+        for payload in payloads:
             self._dispatch_payload(payload, rx_ns)
+        if payloads:
+            self._last_rx_ns = rx_ns
+        return bool(payloads)
 
     def _dispatch_payload(self, payload: bytes, rx_ns: int) -> None:
         c = self.counters
@@ -432,6 +343,8 @@ class Link:
 
     # --- handlers -----------------------------------------------------------------------
     def _on_info(self, msg: m.Info, rx_ns: int) -> None:
+        if self.writer.up:
+            self._reboot = "INFO not asked for"
         self.info = msg
         self.listener.on_message(msg)
 
@@ -446,11 +359,11 @@ class Link:
         device_us = self.unwrapper.unwrap(msg.t_us)
         pos = self.ledger.match_ack(msg.frame_id)
         if pos >= 0:  # the record first, then the count: whoever sees the count can drain the record
-            self.listener.on_ack(self.ledger.frame_at(pos), device_us, rx_ns)
+            self.listener.on_ack(self.ledger.frame_at(pos), device_us, rx_ns, self.clock_sync.epoch)
             self.ledger.resolve_ack(pos)
 
     def _on_pong(self, msg: m.Pong, rx_ns: int) -> None:
-        h0 = self._ping_h0.pop(msg.token, None)
+        h0 = self.writer.ping_h0.pop(msg.token, None)
         t1, t2 = self.unwrapper.unwrap(msg.t_rx_us), self.unwrapper.unwrap(msg.t_tx_us)
         if h0 is None:
             self.counters.unexpected_pongs += 1
@@ -466,16 +379,29 @@ class Link:
         if self._pd_last_count >= 0:
             c.photodiode_missed += (msg.count - self._pd_last_count - 1) % (1 << 32)
         self._pd_last_count = msg.count
-        self.listener.on_photodiode(msg.edge, self.unwrapper.unwrap(msg.t_us), msg.count)
+        self.listener.on_photodiode(msg.edge, self.unwrapper.unwrap(msg.t_us), msg.count, self.clock_sync.epoch)
 
     def _on_heartbeat(self, msg: m.Heartbeat, rx_ns: int) -> None:
-        self.unwrapper.unwrap(msg.t_us)
+        device_us = self.unwrapper.unwrap(msg.t_us)
         self.counters.heartbeats += 1
         if msg.status & m.STATUS_HOST_TIMEOUT and not (
                 self.last_heartbeat and self.last_heartbeat.status & m.STATUS_HOST_TIMEOUT):
             self.counters.device_host_timeouts += 1
+        if self.writer.up:
+            self._check_reboot(msg, device_us, rx_ns)
+        self._last_hb = (device_us, rx_ns)
         self.last_heartbeat = msg
         self.listener.on_message(msg)
+
+    def _check_reboot(self, msg: m.Heartbeat, device_us: int, rx_ns: int) -> None:
+        """A configured device reports configured, and its clock neither goes back nor outruns host time."""
+        if not msg.status & m.STATUS_CONFIGURED:
+            self._reboot = f"HEARTBEAT status 0x{msg.status:02x}: not configured"
+        elif self._last_hb is not None:
+            dev_dt_ns = (device_us - self._last_hb[0]) * 1000
+            host_dt_ns = rx_ns - self._last_hb[1]  # only ever longer than the device's (a late reader)
+            if dev_dt_ns <= 0 or dev_dt_ns > host_dt_ns + CLOCK_JUMP_NS:
+                self._reboot = f"device clock jumped {dev_dt_ns / 1e6:+.1f} ms in {host_dt_ns / 1e6:.1f} ms"
 
     def _on_stopped(self, msg: m.Stopped, rx_ns: int) -> None:
         self.unwrapper.unwrap(msg.t_us)
@@ -484,13 +410,16 @@ class Link:
 
     def _on_error(self, msg: m.Error, rx_ns: int) -> None:
         self.counters.device_errors += 1
-        if msg.ref_type == m.Pulse.TYPE and msg.code in _REFUSED:
+        if msg.ref_type in _PULSE_TYPES and msg.code in _REFUSED:
             self.ledger.on_refused(msg.ref_seq, _REFUSED[msg.code])
+            if msg.code == m.ErrorCode.NOT_CONFIGURED and self.writer.up:
+                self._reboot = "a pulse was refused: device not configured"
         self.listener.on_message(msg)
 
 
-#: ERROR codes that refuse a PULSE -> the frame's later status
-_REFUSED = {m.ErrorCode.BUSY: PulseStatus.BUSY, m.ErrorCode.BAD_ARG: PulseStatus.REJECTED}
+#: ERROR codes that refuse a pulse -> the frame's later status
+_REFUSED = {m.ErrorCode.BUSY: PulseStatus.BUSY, m.ErrorCode.BAD_ARG: PulseStatus.REJECTED,
+            m.ErrorCode.LATE: PulseStatus.LATE, m.ErrorCode.NOT_CONFIGURED: PulseStatus.REBOOTED}
 _HANDLERS = {m.Info: "_on_info", m.ConfigAck: "_on_config_ack", m.Ack: "_on_ack", m.Pong: "_on_pong",
              m.Photodiode: "_on_photodiode", m.Heartbeat: "_on_heartbeat", m.Stopped: "_on_stopped",
              m.Error: "_on_error"}

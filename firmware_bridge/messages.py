@@ -19,6 +19,8 @@ from firmware_bridge.codec import CRC_INIT, cobs_encode_into, encode_frame
 from vpigeon.errors import DeviceError
 
 PROTO_VERSION = 1
+#: the first firmware version (major, minor) that knows PULSE_BY and ERROR LATE
+PULSE_BY_SINCE = (0, 2)
 
 
 class MessageError(DeviceError):
@@ -56,6 +58,16 @@ class Pulse:
     FORMAT: ClassVar[str] = "<IH"
     frame_id: int
     width_us: int
+
+
+@dataclass(frozen=True)
+class PulseBy:
+    """PULSE with a deadline (firmware 0.2): the configured width, leading edge by device ``deadline_us``."""
+
+    TYPE: ClassVar[int] = 0x06
+    FORMAT: ClassVar[str] = "<II"
+    frame_id: int
+    deadline_us: int
 
 
 @dataclass(frozen=True)
@@ -149,11 +161,11 @@ class Error:
     ref_seq: int
 
 
-Message = Union[Hello, Info, Pulse, Ack, Ping, Pong, Photodiode, Heartbeat, Config, ConfigAck, Stop, Stopped, Error]
+Message = Union[Hello, Info, Pulse, PulseBy, Ack, Ping, Pong, Photodiode, Heartbeat, Config, ConfigAck, Stop, Stopped, Error]
 
 #: protocol name (as in PROTOCOL.md and the vectors file) -> message class
 BY_NAME: dict[str, type] = {
-    "HELLO": Hello, "INFO": Info, "PULSE": Pulse, "ACK": Ack, "PING": Ping, "PONG": Pong,
+    "HELLO": Hello, "INFO": Info, "PULSE": Pulse, "PULSE_BY": PulseBy, "ACK": Ack, "PING": Ping, "PONG": Pong,
     "PHOTODIODE": Photodiode, "HEARTBEAT": Heartbeat, "CONFIG": Config, "CONFIG_ACK": ConfigAck,
     "STOP": Stop, "STOPPED": Stopped, "ERROR": Error,
 }
@@ -171,6 +183,7 @@ class ErrorCode(IntEnum):
     BUSY = 5
     OVERRUN = 6
     NOT_CONFIGURED = 7
+    LATE = 8
 
 
 #: ERROR.code -> name, as in PROTOCOL.md
@@ -245,40 +258,49 @@ def field_names(cls: type) -> list[str]:
 
 
 class PulseEncoder:
-    """PULSE frames, optionally with a PING right behind, in one preallocated buffer (no allocation).
+    """PULSE or PULSE_BY frames, optionally with a PING behind, in one preallocated buffer.
 
-    ``pulse(seq, frame_id)`` returns a view of the 12 wire bytes (COBS of 10
-    payload+CRC bytes is always 11 bytes, plus the delimiter);
-    ``with_ping(seq, token)`` then appends the 10 bytes of a PING and returns
-    a view of all 22. Views stay valid (and change) with the next call; the
-    bytes equal ``encode(Pulse(frame_id, 0), seq)`` (+ ``encode(Ping(token), seq)``).
+    ``pulse(seq, frame_id)`` or ``pulse_by(seq, frame_id, deadline_us)``
+    encodes the first frame and returns its wire length (12 or 14 bytes: COBS
+    of a payload+CRC shorter than 254 bytes adds one byte, plus the
+    delimiter); ``ping_after(n, seq, token)`` appends a PING (10 bytes) and
+    returns the total; ``view(n)`` is a preallocated memoryview of the first
+    ``n`` bytes. No call allocates; the bytes equal ``encode(...)`` of the
+    same messages.
     """
 
-    PULSE_BYTES, PING_BYTES = 12, 10
+    PULSE_BYTES, PULSE_BY_BYTES, PING_BYTES = 12, 14, 10
     _PULSE = struct.Struct("<BBIH")
+    _PULSE_BY = struct.Struct("<BBII")
     _PING = struct.Struct("<BBI")
     _CRC = struct.Struct("<H")
 
     def __init__(self) -> None:
-        self._payload = bytearray(10)  # type, seq, body, crc16
-        self._pulse_src = memoryview(self._payload)
-        self._pulse_crc = self._pulse_src[:8]
-        self._ping_src = self._pulse_src[:8]
-        self._ping_crc = self._pulse_src[:6]
-        self.wire = bytearray(self.PULSE_BYTES + self.PING_BYTES)
-        self._pulse_view = memoryview(self.wire)[:self.PULSE_BYTES]
-        self._both_view = memoryview(self.wire)
+        self._payload = bytearray(12)  # type, seq, body (<= 8), crc16
+        whole = memoryview(self._payload)
+        self._src = {n: whole[:n] for n in (8, 10, 12)}  # payload + crc, by length
+        self._crc_of = {n: whole[:n - 2] for n in (8, 10, 12)}
+        self.wire = bytearray(self.PULSE_BY_BYTES + self.PING_BYTES)
+        lengths = (self.PULSE_BYTES, self.PULSE_BY_BYTES, self.PULSE_BYTES + self.PING_BYTES,
+                   self.PULSE_BY_BYTES + self.PING_BYTES)
+        self._views = {n: memoryview(self.wire)[:n] for n in lengths}
 
-    def pulse(self, seq: int, frame_id: int, width_us: int = 0) -> memoryview:
-        p = self._payload
-        self._PULSE.pack_into(p, 0, Pulse.TYPE, seq, frame_id & 0xFFFFFFFF, width_us)
-        self._CRC.pack_into(p, 8, binascii.crc_hqx(self._pulse_crc, CRC_INIT))
-        cobs_encode_into(self._pulse_src, self.wire)
-        return self._pulse_view
+    def _finish(self, n_src: int, offset: int) -> int:
+        self._CRC.pack_into(self._payload, n_src - 2, binascii.crc_hqx(self._crc_of[n_src], CRC_INIT))
+        return cobs_encode_into(self._src[n_src], self.wire, offset)
 
-    def with_ping(self, seq: int, token: int) -> memoryview:
-        p = self._payload
-        self._PING.pack_into(p, 0, Ping.TYPE, seq, token & 0xFFFFFFFF)
-        self._CRC.pack_into(p, 6, binascii.crc_hqx(self._ping_crc, CRC_INIT))
-        cobs_encode_into(self._ping_src, self.wire, self.PULSE_BYTES)
-        return self._both_view
+    def pulse(self, seq: int, frame_id: int, width_us: int = 0) -> int:
+        self._PULSE.pack_into(self._payload, 0, Pulse.TYPE, seq, frame_id & 0xFFFFFFFF, width_us)
+        return self._finish(10, 0)
+
+    def pulse_by(self, seq: int, frame_id: int, deadline_us: int) -> int:
+        self._PULSE_BY.pack_into(self._payload, 0, PulseBy.TYPE, seq, frame_id & 0xFFFFFFFF,
+                                 deadline_us & 0xFFFFFFFF)
+        return self._finish(12, 0)
+
+    def ping_after(self, n: int, seq: int, token: int) -> int:
+        self._PING.pack_into(self._payload, 0, Ping.TYPE, seq, token & 0xFFFFFFFF)
+        return n + self._finish(8, n)
+
+    def view(self, n: int) -> memoryview:
+        return self._views[n]

@@ -51,14 +51,20 @@ class PulseStatus(IntEnum):
     BUSY = 10
     #: later: the firmware answered ERROR BAD_ARG
     REJECTED = 11
+    #: later: the firmware refused it (ERROR LATE): its edge could not start by the deadline, so it never will
+    LATE = 12
+    #: later: the device went silent (liveness timeout) before the ACK
+    LINK_TIMEOUT = 13
+    #: later: the device rebooted before the ACK (or refused it as not configured)
+    REBOOTED = 14
 
 
 #: codes :meth:`SyncClient.send_pulse` returns
 IMMEDIATE = frozenset({PulseStatus.SENT, PulseStatus.NO_DEVICE, PulseStatus.DISCONNECTED, PulseStatus.WOULD_BLOCK,
                        PulseStatus.CONTENDED, PulseStatus.QUEUE_FULL, PulseStatus.CLOSED})
 #: codes a SENT pulse resolves to (all but ACKED come out of ``drain_missing``)
-LATER = frozenset({PulseStatus.ACKED, PulseStatus.NO_ACK, PulseStatus.BUSY, PulseStatus.REJECTED,
-                   PulseStatus.DISCONNECTED, PulseStatus.CLOSED})
+LATER = frozenset({PulseStatus.ACKED, PulseStatus.NO_ACK, PulseStatus.BUSY, PulseStatus.REJECTED, PulseStatus.LATE,
+                   PulseStatus.LINK_TIMEOUT, PulseStatus.REBOOTED, PulseStatus.DISCONNECTED, PulseStatus.CLOSED})
 
 
 class MissingPulse(NamedTuple):
@@ -206,6 +212,13 @@ class PulseLedger:
                 self._resolve(self._head, PulseStatus.NO_ACK)
             self._head += 1
             self._advance()
+
+    def oldest_open_frame(self) -> int:
+        """Frame id of the oldest unresolved pulse, or -1 (consumer side)."""
+        for pos in range(self._head, self.published):
+            if self._open(pos):
+                return self._frame[pos & self._mask]
+        return -1
 
     def resolve_all(self, status: PulseStatus) -> int:
         """Every open pulse gets ``status`` (link lost, client closed); returns how many.

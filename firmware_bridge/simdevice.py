@@ -84,7 +84,7 @@ class SimDevice:
         Host monotonic time at which the device boots.
     """
 
-    FW_VERSION = (0, 1, 0)
+    FW_VERSION = (0, 2, 0)
 
     def __init__(self, params: SimDeviceParams, boot_host_ns: int):
         self.params = params
@@ -120,6 +120,7 @@ class SimDevice:
         self._seq = 0
         self._pulses: deque[PinPulse] = deque()
         self.pulses_emitted = 0
+        self.pulses_late = 0
         self.rx_frames = 0
         self.rx_msg_errors = 0
         self.tx_dropped = 0
@@ -127,11 +128,22 @@ class SimDevice:
         self._patch_on = False
         self._edges: deque[tuple[int, int]] = deque()  # (host_ns, edge)
         self._last_rx_ns = host_ns
-        self._next_heartbeat_us = self.device_us(host_ns) + self.config.heartbeat_ms * 1000
+        self._next_heartbeat_us = self.device_us(host_ns)  # one HEARTBEAT at boot (status 0: rebooted)
         self._next_barcode_us: int | None = None
         self._last_error_ns = -(10**18)
         self._overrun = False
+        self.hung_until_ns = host_ns
         self._out: list[tuple[int, bytes]] = []
+
+    def hang(self, host_ns: int, duration_ns: int) -> None:
+        """The main loop stalls from ``host_ns`` for ``duration_ns``: nothing is handled or sent meanwhile
+        (no ACK, no HEARTBEAT); bytes keep arriving in the receive buffer and are handled afterwards."""
+        until_ns = host_ns + duration_ns
+        self._busy_until_ns = max(self._busy_until_ns, until_ns)
+        if self.config.heartbeat_ms:
+            period_us = self.config.heartbeat_ms * 1000
+            self._next_heartbeat_us = max(self._next_heartbeat_us, self.device_us(until_ns) + period_us)
+        self.hung_until_ns = until_ns
 
     # --- input -----------------------------------------------------------
     def rx_space(self) -> int:
@@ -178,6 +190,8 @@ class SimDevice:
     # --- output ----------------------------------------------------------
     def step(self, host_ns: int) -> list[tuple[int, bytes]]:
         """Do all work due by ``host_ns``; return ``[(emit_host_ns, wire bytes), ...]``."""
+        if host_ns < self.hung_until_ns:
+            return []
         self._process_backlog(host_ns)
         self._emit_edges(host_ns)
         self._emit_heartbeats(host_ns)
@@ -260,20 +274,35 @@ class SimDevice:
         self._send(m.Stopped(self.device_us(now_ns) & U32), now_ns)
 
     def _on_pulse(self, msg: m.Pulse, seq, arrived_ns, now_ns):
-        width = msg.width_us or self.config.pulse_width_us
-        if not PULSE_MIN_US <= width <= PULSE_MAX_US:
-            self._queue_error(E.BAD_ARG, msg.TYPE, seq, now_ns)
-            return
+        self._pulse(msg, seq, msg.width_us, None, now_ns)
+
+    def _on_pulseby(self, msg: m.PulseBy, seq, arrived_ns, now_ns):
+        self._pulse(msg, seq, 0, msg.deadline_us, now_ns)
+
+    def _pulse(self, msg, seq: int, width_us: int, deadline_us: int | None, now_ns: int) -> None:
+        """Schedule and ACK a frame pulse, or refuse it with one ERROR (never rate limited)."""
+        width = width_us or self.config.pulse_width_us
         now_us = self.device_us(now_ns)
         while self._pulses and self._pulses[0].end_us <= now_us:
             self._pulses.popleft()
-        if len(self._pulses) > PULSE_QUEUE_DEPTH:  # one active + 4 queued
-            self._queue_error(E.BUSY, msg.TYPE, seq, now_ns)
-            return
-        self.stopped = False
         start = now_us + EDGE_LEAD_US
         if self._pulses:
             start = max(start, self._pulses[-1].end_us + PULSE_GAP_US)
+        if deadline_us is not None and not self.configured:
+            code = E.NOT_CONFIGURED  # a deadline is in the clock the host synced to after CONFIG
+        elif not PULSE_MIN_US <= width <= PULSE_MAX_US:
+            code = E.BAD_ARG
+        elif len(self._pulses) > PULSE_QUEUE_DEPTH:  # one active + 4 queued
+            code = E.BUSY
+        elif deadline_us is not None and ((start - deadline_us + (1 << 31)) & U32) - (1 << 31) > 0:
+            code = E.LATE
+            self.pulses_late += 1
+        else:
+            code = 0
+        if code:
+            self._send(m.Error(code, msg.TYPE, seq), now_ns)
+            return
+        self.stopped = False
         pulse = PinPulse(msg.frame_id, start, start + width)
         self._pulses.append(pulse)
         self.pin_log.append(pulse)

@@ -9,6 +9,10 @@ from pathlib import Path
 
 from conftest import require, require_program
 
+#: SyncClient options for tests of anything but lateness: on a loaded machine a pulse may reach the
+#: device more than the default 4 ms late and be refused (LATE); these tests want it emitted
+LENIENT = {"max_pulse_delay_ms": 1000.0}
+
 FW_DIR = Path(__file__).resolve().parents[1] / "firmware_bridge" / "firmware"
 FW_HOST = FW_DIR / "build" / "vpigeon-fw-host"
 

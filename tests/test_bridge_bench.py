@@ -37,15 +37,19 @@ def test_benchmark_main_runs_and_reports_every_target(capsys):
         if "skipped" in t:  # only the firmware targets, and only without a toolchain (never in CI)
             assert name.startswith("fw-") and not in_ci(), t["skipped"]
             continue
-        assert t["ping_rtt_us"]["n"] == 5 and t["pulse_ack_us"]["n"] == 5, name
+        # a pulse the device could not start within its deadline is refused (LATE), not acked late
+        assert t["ping_rtt_us"]["n"] == 5 and t["pulse_ack_us"]["n"] + sum(t["missing"].values()) == 5, name
+        assert set(t["missing"]) <= {"late"}, t["missing"]
     assert res["targets"]["fw-simavr-pty"].get("simulated", {"ping_rtt_us": {"n": 5}})["ping_rtt_us"]["n"] >= 5
     assert res["send_pulse_cpu_ns"]["connected"] > 0 and res["send_pulse_cpu_ns"]["no_device"] > 0
     if "skipped" in res["pulse_to_edge"]:
         assert not in_ci(), res["pulse_to_edge"]["skipped"]
         return
     run = res["pulse_edge_run"]
-    assert run["frames"] == 24 and run["sent"] == run["acked"] == res["pulse_to_edge"]["n"] == 24
-    assert run["rising_edges"] == 24 and run["acks_without_edge"] == 0  # every ACK is an edge in the device's log
+    assert run["frames"] == 24 and run["sent"] == 24 and run["acked"] + sum(run["missing"].values()) == 24
+    assert set(run["missing"]) <= {"late"}, run["missing"]
+    # every ACK is an edge in the device's own log, and every edge was ACKed
+    assert run["rising_edges"] == run["acked"] == res["pulse_to_edge"]["n"] and run["acks_without_edge"] == 0
     for key in ("pulse_to_edge", "pulse_to_edge_ack", "send_pulse_call"):
         s = res[key]
         assert s["min_us"] <= s["median_us"] <= s["p99_us"] <= s["p99_9_us"] <= s["max_us"], key

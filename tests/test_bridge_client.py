@@ -13,7 +13,7 @@ from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.transports.sim import SimTransport
 from vpigeon.errors import DeviceError
 
-from bridge_helpers import accounted, run_frames, wait_for
+from bridge_helpers import LENIENT, accounted, run_frames, wait_for
 
 
 def test_client_implements_the_rig_protocols():
@@ -37,7 +37,7 @@ def test_handshake_configures_the_device():
 
 def test_ack_timestamps_agree_with_the_pin_edges():
     tr = SimTransport("sim://?latency_us=300&jitter_us=100&drift_ppm=40")
-    with SyncClient(tr) as client:
+    with SyncClient(tr, **LENIENT) as client:
         run_frames(client, 60)
         assert wait_for(lambda: client.counters()["acked"] == 60)
         acks = client.drain_acks()
@@ -54,7 +54,7 @@ def test_ack_timestamps_agree_with_the_pin_edges():
 
 def test_photodiode_edges_follow_present_after_the_display_latency():
     tr = SimTransport("sim://?display_latency_us=9000&display_jitter_us=300&latency_us=200")
-    with SyncClient(tr) as client:
+    with SyncClient(tr, **LENIENT) as client:
         presents = run_frames(client, 40, photodiode=True)
         assert wait_for(lambda: client.link.counters.photodiode_events == 40)
         edges = client.drain_photodiode()
@@ -108,7 +108,7 @@ def test_send_pulse_without_a_device_is_no_device_and_nothing_is_kept():
 def test_barcode_encodes_the_pulse_count_on_the_pin():
     tr = SimTransport("sim://")
     cfg = m.Config(barcode_interval_s=1, barcode_bit_ms=2)
-    with SyncClient(tr, config=cfg) as client:
+    with SyncClient(tr, config=cfg, **LENIENT) as client:
         run_frames(client, 5, period_s=0.003)
         assert wait_for(lambda: any(p.frame_id == -1 for p in tr.device.pin_log), 3.0)
         time.sleep(0.05)
@@ -121,7 +121,7 @@ def test_barcode_encodes_the_pulse_count_on_the_pin():
 
 def test_close_resolves_every_pulse_and_none_follows_the_stop():
     tr = SimTransport("sim://?slow_us=5000&rx_queue_frames=64")
-    client = SyncClient(tr).open()
+    client = SyncClient(tr, **LENIENT).open()
     statuses = [client.send_pulse(i) for i in range(40)]  # a 200 msg/s device: most are unanswered at close
     client.close()
     assert tr.device.stopped and client.link.stopped.is_set()

@@ -12,12 +12,12 @@ from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.simserve import PtyDeviceServer
 from firmware_bridge.transports.sim import SimTransport
 
-from bridge_helpers import accounted, run_frames, wait_for
+from bridge_helpers import LENIENT, accounted, run_frames, wait_for
 
 
 def test_corrupted_dropped_duplicated_bytes_are_counted_and_survived():
     tr = SimTransport("sim://?corrupt=0.004&drop=0.002&duplicate=0.002&seed=3")
-    client = SyncClient(tr, ack_timeout_ms=100).open()
+    client = SyncClient(tr, ack_timeout_ms=100, **LENIENT).open()
     try:
         run_frames(client, 240, period_s=0.002)
         assert wait_for(lambda: accounted(client) == 240)
@@ -37,7 +37,7 @@ def test_corrupted_dropped_duplicated_bytes_are_counted_and_survived():
 
 def test_garbage_before_the_first_delimiter_resyncs_within_one_frame():
     tr = SimTransport("sim://?garbage=200&seed=5")
-    with SyncClient(tr) as client:
+    with SyncClient(tr, **LENIENT) as client:
         run_frames(client, 10, period_s=0.003)
         assert wait_for(lambda: client.counters()["acked"] == 10)
         c = client.counters()
@@ -48,7 +48,7 @@ def test_garbage_before_the_first_delimiter_resyncs_within_one_frame():
 
 def test_unplug_mid_run_then_replug_resumes_with_lost_pulses_known():
     tr = SimTransport("sim://?disconnect_after=60&reconnect_ms=250")
-    client = SyncClient(tr).open()
+    client = SyncClient(tr, **LENIENT).open()
     try:
         statuses = []
         for i in range(150):  # 1.25 s at 120 Hz; the loop never blocks meanwhile
@@ -74,7 +74,7 @@ def test_unplug_mid_run_then_replug_resumes_with_lost_pulses_known():
 
 def test_device_slower_than_120_hz_refuses_pulses_now_and_keeps_nothing():
     tr = SimTransport("sim://?slow_us=20000&rx_queue_frames=4")  # 50 messages/s at most
-    client = SyncClient(tr).open()
+    client = SyncClient(tr, **LENIENT).open()
     try:
         statuses = []
         for i in range(120):
@@ -91,7 +91,7 @@ def test_device_slower_than_120_hz_refuses_pulses_now_and_keeps_nothing():
 
 def test_malformed_replies_are_ignored_and_counted():
     tr = SimTransport("sim://")
-    with SyncClient(tr) as client:
+    with SyncClient(tr, **LENIENT) as client:
         tr.inject(encode_frame(bytes((0xC3, 200))))  # unknown type
         tr.inject(encode_frame(bytes((m.Ack.TYPE, 201, 1, 2))))  # ACK with a 2-byte body
         tr.inject(m.encode(m.Pulse(7, 0), 202))  # a host->device type from the device
@@ -107,7 +107,7 @@ def test_malformed_replies_are_ignored_and_counted():
 
 def test_device_errors_busy_are_mapped_to_frames():
     tr = SimTransport("sim://")
-    with SyncClient(tr, config=m.Config(pulse_width_us=20000)) as client:
+    with SyncClient(tr, config=m.Config(pulse_width_us=20000), **LENIENT) as client:
         for i in range(8):  # 20 ms pulses sent at once: 1 active + 4 queued, the 6th is BUSY
             client.send_pulse(i)
         assert wait_for(lambda: accounted(client) == 8, 3)
@@ -131,7 +131,7 @@ def test_replug_under_a_new_port_name_is_found_through_a_stable_symlink(tmp_path
     link = tmp_path / "usb-vpigeon_sync_SER1-if00"
     first = PtyDeviceServer("sim://")
     os.symlink(first.path, link)
-    client = SyncClient(f"serial://{link}").open()
+    client = SyncClient(f"serial://{link}", **LENIENT).open()
     second = None
     try:
         run_frames(client, 10, period_s=0.003)

@@ -14,7 +14,7 @@ from firmware_bridge import messages as m
 from firmware_bridge.host import SyncClient
 from firmware_bridge.pulses import PulseStatus
 
-from bridge_helpers import FwHost, accounted, build_fw_host, run_frames, wait_for
+from bridge_helpers import LENIENT, FwHost, accounted, build_fw_host, run_frames, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def fw(fw_host_binary, tmp_path):
 
 def test_fw_host_pulses_match_pin_edges_and_clock_wraps(fw):
     cfg = m.Config(pulse_width_us=500, heartbeat_ms=200)
-    with SyncClient(fw.path, config=cfg) as client:
+    with SyncClient(fw.path, config=cfg, **LENIENT) as client:
         assert client.info.proto_version == 1
         run_frames(client, 90)  # 0.75 s at 120 Hz: crosses the 32-bit wrap
         assert wait_for(lambda: accounted(client) == 90)
@@ -54,7 +54,7 @@ def test_fw_host_pulses_match_pin_edges_and_clock_wraps(fw):
 
 
 def test_fw_host_photodiode_and_clock_sync(fw):
-    with SyncClient(fw.path) as client:
+    with SyncClient(fw.path, **LENIENT) as client:
         run_frames(client, 40)
         assert wait_for(lambda: client.link.counters.photodiode_events >= 40)
         acks = {a.frame_id: a for a in client.drain_acks()}
@@ -68,7 +68,7 @@ def test_fw_host_photodiode_and_clock_sync(fw):
 
 
 def test_fw_host_killed_mid_run_is_counted_and_the_loop_continues(fw):
-    client = SyncClient(fw.path).open()
+    client = SyncClient(fw.path, **LENIENT).open()
     try:
         run_frames(client, 20)
         fw.proc.kill()
@@ -81,4 +81,4 @@ def test_fw_host_killed_mid_run_is_counted_and_the_loop_continues(fw):
     c = client.counters()
     not_sent = c["pulses_disconnected"] + c["pulses_would_block"]
     assert len(missing) + not_sent >= 35 and all(p.frame_id >= 15 for p in missing)
-    assert {p.status for p in missing} <= {PulseStatus.DISCONNECTED, PulseStatus.NO_ACK}
+    assert {p.status for p in missing} <= {PulseStatus.DISCONNECTED, PulseStatus.NO_ACK, PulseStatus.LINK_TIMEOUT}

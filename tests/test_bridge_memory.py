@@ -19,6 +19,8 @@ from firmware_bridge.host import SyncClient
 from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.transports.sim import SimTransport
 
+from bridge_helpers import LENIENT
+
 PERIOD_NS = 1_000_000_000 // 120
 
 
@@ -48,7 +50,7 @@ def _simulate(client, clock, first: int, frames: int) -> int:
 def test_traced_memory_is_flat_over_simulated_minutes():
     clock = FakeClock(start_ns=time.monotonic_ns())
     tr = SimTransport("sim://?display_latency_us=9000&rx_queue_frames=64", clock=clock)  # no link latency
-    client = SyncClient(tr, clock=clock, ping_interval_s=0.25).open()
+    client = SyncClient(tr, clock=clock, ping_interval_s=0.25, **LENIENT).open()  # fake time runs ahead of PONG reads
     tracemalloc.start()
     try:
         # 20 s: every bounded ring (pin log 8.5 s, 64-sample clock-sync window at 4 PINGs/s) has

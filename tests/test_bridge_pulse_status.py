@@ -21,7 +21,7 @@ from firmware_bridge.host import SyncClient
 from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.transports.sim import SimTransport
 
-from bridge_helpers import FwHost, accounted, build_fw_host, wait_for
+from bridge_helpers import LENIENT, FwHost, accounted, build_fw_host, wait_for
 
 S = PulseStatus
 
@@ -146,7 +146,7 @@ def _fill(path: str) -> int:
 
 def test_a_pty_whose_reader_never_reads_is_would_block_and_recovers(fw_host_binary, tmp_path):
     dev = FwHost(fw_host_binary, tmp_path / "edges.csv")
-    client = SyncClient(dev.path).open()
+    client = SyncClient(dev.path, liveness_timeout_ms=60_000, **LENIENT).open()  # the device is stopped
     try:
         assert client.send_pulse(0) is S.SENT
         assert wait_for(lambda: client.counters()["acked"] == 1)
@@ -172,7 +172,7 @@ def test_send_pulse_keeps_no_allocation_beyond_the_call(fw_host_binary, tmp_path
     transient of another thread only one, so the smallest window is the measure.
     """
     dev = FwHost(fw_host_binary, tmp_path / "edges.csv")
-    client = SyncClient(dev.path, ack_timeout_ms=60_000).open()
+    client = SyncClient(dev.path, ack_timeout_ms=60_000, liveness_timeout_ms=60_000, **LENIENT).open()
     try:
         for i in range(200):  # warm up (first-call caches)
             client.send_pulse(i)

@@ -85,7 +85,14 @@ def test_many_frames_arrive_in_order(link):
     assert all(isinstance(r, m.Ping if link.echo else m.Pong) for r in replies)
 
 
+def _drain_boot_heartbeat(tr) -> None:
+    for _ in range(20):  # a device sends one HEARTBEAT right after boot, then one a second
+        if not tr.read(0.05):
+            return
+
+
 def test_read_times_out_with_empty_bytes(link):
+    _drain_boot_heartbeat(link.transport)
     assert link.transport.read(0.02) == b""
 
 

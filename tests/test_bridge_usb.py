@@ -21,15 +21,18 @@ from firmware_bridge.host import SyncClient
 from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.transports import DisconnectedError, TransportError, open_transport
 from firmware_bridge.transports.usb_bulk import parse_usb_url
-from bridge_helpers import accounted
+from bridge_helpers import LENIENT, accounted
 from usb_fakes import PID, VID, FakeBackend, FakeUsbDevice, endpoint
 
 def read_one(tr, timeout_s: float = 3.0):
+    """The first message other than a HEARTBEAT (a device sends one right after boot)."""
     dec = FrameDecoder(synced=True)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         for p in dec.feed(tr.read(0.05)):
-            return m.decode_payload(p).message
+            msg = m.decode_payload(p).message
+            if not isinstance(msg, m.Heartbeat):
+                return msg
     return None
 
 
@@ -64,6 +67,7 @@ def test_open_selects_by_serial_detaches_driver_and_claims():
 def test_read_timeout_returns_empty():
     tr = open_transport("usb://16c0:05dc", backend=FakeBackend(FakeUsbDevice("AAA", 4)))
     tr.open()
+    tr.read(0.05)  # the boot HEARTBEAT
     assert tr.read(0.01) == b""
     tr.close()
 
@@ -103,7 +107,7 @@ def test_sync_client_reconnects_to_the_replugged_device_by_serial():
     first = FakeUsbDevice("SER1", 4)
     other = FakeUsbDevice("OTHER", 6)
     backend = FakeBackend(other, first)
-    client = SyncClient("usb://16c0:05dc/SER1", backend=backend).open()
+    client = SyncClient("usb://16c0:05dc/SER1", backend=backend, **LENIENT).open()
     try:
         for i in range(10):
             client.send_pulse(i)

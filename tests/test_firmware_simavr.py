@@ -246,14 +246,14 @@ def test_sync_client_drives_the_simulated_avr_at_120hz(simavr_binary, tmp_path):
     """The host library (SyncClient) against the real firmware: every frame ACKed,
     each ACK time the leading edge the timer made, in simulated cycles."""
     from firmware_bridge.host import SyncClient
-    from bridge_helpers import accounted, run_frames, wait_for
+    from bridge_helpers import LENIENT, accounted, run_frames, wait_for
 
     dev = SimAvrDevice(simavr_binary, tmp_path)
     dev.port.close()  # SyncClient opens the pty itself
     try:
         cfg = m.Config(pulse_width_us=2000, heartbeat_ms=250)
         # generous timeouts: on a loaded CI machine the simulation may lag real time
-        with SyncClient(dev.path, config=cfg, ack_timeout_ms=5000) as client:
+        with SyncClient(dev.path, config=cfg, ack_timeout_ms=5000, **LENIENT) as client:
             assert client.info.cpu_hz == CPU_HZ
             run_frames(client, 60)
             assert wait_for(lambda: accounted(client) == 60, timeout_s=20)

@@ -247,8 +247,20 @@ class SimTransport:
             self._cond.notify_all()
         self._wake.ring()
 
+    def hang(self, duration_ms: float) -> None:
+        """Fault injection: the device's main loop stalls now for ``duration_ms`` (port stays open)."""
+        with self._cond:
+            self.device.hang(self._clock.now_ns(), int(duration_ms * 1e6))
+        self._wake.ring()
+
+    def reboot(self) -> None:
+        """Fault injection: the device resets now with the port open (a USB bridge that stays enumerated)."""
+        with self._cond:
+            self.device.reboot(self._clock.now_ns())
+        self._wake.ring()
+
     def _next_event_ns(self, until_ns: int) -> int:
-        nxt = min(until_ns, self.device.next_deadline_ns())
+        nxt = min(until_ns, max(self.device.next_deadline_ns(), self.device.hung_until_ns))
         if self._inbound and self.device.rx_space() > 0:  # held bytes wait for the device's next step
             nxt = min(nxt, self._inbound[0][0])
         if self._outbound:

@@ -39,6 +39,7 @@ def _typical() -> list[tuple[str, m.Message, int]]:
         ("info_v1", m.Info(1, 0, 3, 1, 0x12345678, 16_000_000, 1_000_000), 7),
         ("pulse_typical", m.Pulse(123456, 1000), 42),
         ("pulse_default_width", m.Pulse(256, 0), 1),
+        ("pulse_by_typical", m.PulseBy(123456, 4_000_000_123), 46),
         ("ack_typical", m.Ack(123456, 987654321), 43),
         ("ping_typical", m.Ping(0xDEADBEEF), 9),
         ("pong_typical", m.Pong(0xDEADBEEF, 1_000_000, 1_000_042), 10),
@@ -52,6 +53,7 @@ def _typical() -> list[tuple[str, m.Message, int]]:
         ("stopped", m.Stopped(4_294_967_000), 201),
         ("error_busy", m.Error(5, 0x02, 42), 44),
         ("error_bad_crc_unknown_ref", m.Error(1, 0, 0), 45),
+        ("error_late", m.Error(8, 0x06, 46), 47),
     ]
 
 

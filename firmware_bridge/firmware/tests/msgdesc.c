@@ -11,6 +11,7 @@ static const msg_desc_t DESCS[] = {
      {{"proto_version", 1}, {"fw_major", 1}, {"fw_minor", 1}, {"fw_patch", 1},
       {"device_id", 4}, {"cpu_hz", 4}, {"timestamp_hz", 4}}},
     {"PULSE", MSG_PULSE, 2, {{"frame_id", 4}, {"width_us", 2}}},
+    {"PULSE_BY", MSG_PULSE_BY, 2, {{"frame_id", 4}, {"deadline_us", 4}}},
     {"ACK", MSG_ACK, 2, {{"frame_id", 4}, {"t_us", 4}}},
     {"PING", MSG_PING, 1, {{"token", 4}}},
     {"PONG", MSG_PONG, 3, {{"token", 4}, {"t_rx_us", 4}, {"t_tx_us", 4}}},

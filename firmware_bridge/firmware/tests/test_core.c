@@ -107,6 +107,8 @@ static void test_heartbeat_counters(void)
     td_run(&td, 1000500, 500);
     int at = 0;
     const reply_t *hb = td_find(&td, MSG_HEARTBEAT, &at);
+    CHECK(hb != 0 && le_get_u32(hb->body) == 0u && !(hb->body[4] & STATUS_CONFIGURED)); /* at boot */
+    hb = td_find(&td, MSG_HEARTBEAT, &at);
     CHECK(hb != 0);
     if (hb) {
         CHECK_EQ(hb->body_len, BODY_HEARTBEAT);
@@ -248,7 +250,7 @@ static void test_tx_overflow(void)
     }
     CHECK(td.fw.n.tx_dropped > 0u);
     CHECK_EQ(td.fw.n.rx_frames, 200u);
-    CHECK_EQ(td.fw.tx_seq, 200u); /* dropped replies still use a seq: the host sees the gap */
+    CHECK_EQ(td.fw.tx_seq, 201u); /* the boot HEARTBEAT, then 200 PONGs: dropped replies still use a seq */
     td_stop(&td);
 }
 

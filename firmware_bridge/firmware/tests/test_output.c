@@ -19,6 +19,14 @@ static void send_pulse(testdev_t *td, uint32_t frame_id, uint16_t width)
     td_send(td, MSG_PULSE, body, BODY_PULSE);
 }
 
+static void send_pulse_by(testdev_t *td, uint32_t frame_id, uint32_t deadline_us)
+{
+    uint8_t body[BODY_PULSE_BY];
+    le_put_u32(body, frame_id);
+    le_put_u32(body + 4, deadline_us);
+    td_send(td, MSG_PULSE_BY, body, BODY_PULSE_BY);
+}
+
 static void send_config(testdev_t *td, uint16_t width, uint8_t pol, uint8_t bc_s, uint8_t bc_ms)
 {
     uint8_t b[BODY_CONFIG];
@@ -185,8 +193,63 @@ static void test_photodiode(void)
     td_stop(&td);
 }
 
+/* PULSE_BY: emitted when its edge can start by the deadline (configured width),
+ * refused with ERROR LATE (no edge) when not, and NOT_CONFIGURED before a
+ * CONFIG; every refusal gets its own ERROR (no rate limit). */
+static void test_pulse_by_deadline(void)
+{
+    testdev_t td;
+    td_start(&td, 0xFFFFFF00u, -1); /* deadlines across the 32-bit wrap */
+    send_pulse_by(&td, 1, td_clock_us + 5000u);
+    td_run(&td, 2000, 10);
+    int at = 0;
+    const reply_t *e = td_find(&td, MSG_ERROR, &at);
+    CHECK(e && e->body[0] == ERR_NOT_CONFIGURED && e->body[1] == MSG_PULSE_BY && e->body[2] == 0);
+    send_config(&td, 400, 0, 0, 10);
+    td_run(&td, 100, 10);
+    send_pulse_by(&td, 2, td_clock_us + 5000u); /* on time */
+    td_run(&td, 2000, 10);
+    send_pulse_by(&td, 3, td_clock_us - 1u);    /* already past */
+    send_pulse_by(&td, 4, td_clock_us + 10u);   /* cannot start within 10 us (20 us lead) */
+    td_run(&td, 2000, 10);
+    at = 0;
+    const reply_t *ack = td_find(&td, MSG_ACK, &at);
+    CHECK(ack && le_get_u32(ack->body) == 2u);
+    CHECK_EQ(td_count(&td, MSG_ACK), 1);
+    uint32_t t[8];
+    uint8_t l[8];
+    CHECK_EQ(td_edges(&td, t, l, 8), 2);
+    if (ack)
+        CHECK_EQ(le_get_u32(ack->body + 4), t[0]);
+    CHECK_EQ(t[1] - t[0], 400u); /* the configured width */
+    at = 0;
+    td_find(&td, MSG_ERROR, &at); /* NOT_CONFIGURED above */
+    const reply_t *late1 = td_find(&td, MSG_ERROR, &at);
+    const reply_t *late2 = td_find(&td, MSG_ERROR, &at);
+    CHECK(late1 && late1->body[0] == ERR_LATE && late1->body[2] == 3);
+    CHECK(late2 && late2->body[0] == ERR_LATE && late2->body[2] == 4); /* 0 us apart: not rate limited */
+    CHECK_EQ(td.fw.n.pulses_late, 2u);
+    CHECK_EQ(td.fw.n.pulses, 1u);
+    td_stop(&td);
+}
+
+static void test_busy_refusals_are_not_rate_limited(void)
+{
+    testdev_t td;
+    td_start(&td, 0u, -1);
+    for (uint32_t i = 0; i < 8; i++)
+        send_pulse(&td, 200 + i, 5000);
+    td_run(&td, 1000, 10);
+    CHECK_EQ(td_count(&td, MSG_ACK), 5);
+    CHECK_EQ(td_count(&td, MSG_ERROR), 3); /* frames 205, 206, 207: each its own BUSY */
+    CHECK_EQ(td.fw.n.errors_suppressed, 0u);
+    td_stop(&td);
+}
+
 void test_output(void)
 {
+    test_pulse_by_deadline();
+    test_busy_refusals_are_not_rate_limited();
     test_pulse_timing(0u);
     test_pulse_timing(0xFFFFFF00u); /* the pulse straddles the 32-bit wrap */
     test_default_width_and_range();

@@ -16,7 +16,7 @@ void fw_init(fw_t *fw)
     framer_init(&fw->rx);
     uint32_t now = hal_now_us();
     fw->last_rx_us = now;
-    fw->next_heartbeat_us = now + (uint32_t)fw->cfg.heartbeat_ms * 1000u;
+    fw->next_heartbeat_us = now; /* one HEARTBEAT at boot: its status 0 tells a host that the device rebooted */
     fw->last_error_us = now - FW_ERROR_SPACING_US;
     fw->out_done = hal_out_done();
     fw->out_pushed = fw->out_done;
@@ -40,6 +40,15 @@ void fw_send_error(fw_t *fw, uint8_t code, uint8_t ref_type, uint8_t ref_seq)
         return;
     }
     fw->last_error_us = now;
+    uint8_t *b = fw_body(fw);
+    b[0] = code;
+    b[1] = ref_type;
+    b[2] = ref_seq;
+    fw_send(fw, MSG_ERROR, BODY_ERROR);
+}
+
+void fw_send_refusal(fw_t *fw, uint8_t code, uint8_t ref_type, uint8_t ref_seq)
+{
     uint8_t *b = fw_body(fw);
     b[0] = code;
     b[1] = ref_type;
@@ -75,14 +84,20 @@ static void fw_on_hello(fw_t *fw)
     fw_send(fw, MSG_INFO, BODY_INFO);
 }
 
-static void fw_on_pulse(fw_t *fw, const uint8_t *body, uint8_t seq)
+/* PULSE and PULSE_BY: schedule the frame pulse and ACK its leading edge, or
+ * refuse it (ERROR, one per pulse). PULSE_BY carries a deadline in this
+ * device's clock, which the host knows only after a CONFIG since boot. */
+static void fw_pulse(fw_t *fw, uint8_t type, uint8_t seq, uint32_t frame_id, uint32_t width,
+                     const uint32_t *deadline_us)
 {
-    uint32_t frame_id = le_get_u32(body);
-    uint32_t width = le_get_u16(body + 4);
     uint32_t start = 0;
-    uint8_t err = fw_out_pulse(fw, width ? width : fw->cfg.pulse_width_us, &start);
+    uint8_t err = ERR_NOT_CONFIGURED;
+    if (!deadline_us || (fw->flags & STATUS_CONFIGURED))
+        err = fw_out_pulse(fw, width ? width : fw->cfg.pulse_width_us, deadline_us, &start);
     if (err) {
-        fw_send_error(fw, err, MSG_PULSE, seq);
+        if (err == ERR_LATE)
+            fw->n.pulses_late++;
+        fw_send_refusal(fw, err, type, seq);
         return;
     }
     fw->flags &= (uint8_t)~STATUS_STOPPED;
@@ -90,6 +105,17 @@ static void fw_on_pulse(fw_t *fw, const uint8_t *body, uint8_t seq)
     le_put_u32(b, frame_id);
     le_put_u32(b + 4, start);
     fw_send(fw, MSG_ACK, BODY_ACK);
+}
+
+static void fw_on_pulse(fw_t *fw, const uint8_t *body, uint8_t seq)
+{
+    fw_pulse(fw, MSG_PULSE, seq, le_get_u32(body), le_get_u16(body + 4), 0);
+}
+
+static void fw_on_pulse_by(fw_t *fw, const uint8_t *body, uint8_t seq)
+{
+    uint32_t deadline = le_get_u32(body + 4);
+    fw_pulse(fw, MSG_PULSE_BY, seq, le_get_u32(body), 0u, &deadline);
 }
 
 static void fw_on_ping(fw_t *fw, const uint8_t *body, uint32_t t_rx_us)
@@ -167,6 +193,7 @@ static void fw_dispatch(fw_t *fw, uint8_t type, uint8_t seq, const uint8_t *body
     switch (type) {
     case MSG_HELLO: fw_on_hello(fw); break;
     case MSG_PULSE: fw_on_pulse(fw, body, seq); break;
+    case MSG_PULSE_BY: fw_on_pulse_by(fw, body, seq); break;
     case MSG_PING: fw_on_ping(fw, body, t_rx_us); break;
     case MSG_CONFIG: fw_on_config(fw, body, seq); break;
     case MSG_STOP: fw_on_stop(fw); break;

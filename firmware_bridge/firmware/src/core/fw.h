@@ -12,7 +12,7 @@
 #include "proto.h"
 
 #define FW_VERSION_MAJOR 0u
-#define FW_VERSION_MINOR 1u
+#define FW_VERSION_MINOR 2u /* 0.2: PULSE_BY, ERROR LATE, PULSE refusals not rate limited */
 #define FW_VERSION_PATCH 0u
 
 #define FW_PULSE_MIN_US 10u
@@ -39,6 +39,7 @@ typedef struct fw_counters {
     uint32_t rx_lost;       /* host messages missing by sequence number */
     uint32_t rx_duplicates; /* repeats of the previous host seq (ignored) */
     uint32_t errors_suppressed; /* ERROR replies not sent (rate limit) */
+    uint32_t pulses_late;       /* PULSE_BY refused: the edge could not start by its deadline */
     uint32_t host_timeouts;
 } fw_counters_t;
 

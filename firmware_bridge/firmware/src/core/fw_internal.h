@@ -32,11 +32,17 @@ void fw_send(fw_t *fw, uint8_t type, uint8_t body_len);
 /* ERROR reply (rate limited, see FW_ERROR_SPACING_US). */
 void fw_send_error(fw_t *fw, uint8_t code, uint8_t ref_type, uint8_t ref_seq);
 
+/* ERROR reply refusing one PULSE / PULSE_BY: never rate limited (at most one
+ * per pulse the host sent), so the host learns every frame's reason. */
+void fw_send_refusal(fw_t *fw, uint8_t code, uint8_t ref_type, uint8_t ref_seq);
+
 /* fw_output.c */
 void fw_out_account(fw_t *fw);
 void fw_out_safe(fw_t *fw);
-/* Schedule a frame pulse; returns 0 and fills *start_us, or an ERR_ code. */
-uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, uint32_t *start_us);
+/* Schedule a frame pulse; returns 0 and fills *start_us, or an ERR_ code.
+ * With deadline_us non-null the leading edge must start by *deadline_us
+ * (device time), else ERR_LATE and nothing is scheduled. */
+uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, const uint32_t *deadline_us, uint32_t *start_us);
 void fw_out_barcode_poll(fw_t *fw);
 
 #endif

@@ -55,7 +55,7 @@ static uint32_t fw_out_earliest(fw_t *fw)
     return start;
 }
 
-uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, uint32_t *start_us)
+uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, const uint32_t *deadline_us, uint32_t *start_us)
 {
     if (width_us < FW_PULSE_MIN_US || width_us > FW_PULSE_MAX_US)
         return ERR_BAD_ARG;
@@ -63,7 +63,10 @@ uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, uint32_t *start_us)
     uint8_t outstanding = (uint8_t)(fw->frames_outstanding + fw->barcode_active);
     if (outstanding > FW_PULSE_QUEUE || hal_out_free() < 2)
         return ERR_BUSY;
-    uint32_t start = fw_out_push(fw, fw_out_earliest(fw), 1, EDGE_FRAME_LEAD);
+    uint32_t earliest = fw_out_earliest(fw);
+    if (deadline_us && fw_tdiff(earliest, *deadline_us) > 0)
+        return ERR_LATE;
+    uint32_t start = fw_out_push(fw, earliest, 1, EDGE_FRAME_LEAD);
     fw_out_push(fw, start + width_us, 0, EDGE_FRAME_TRAIL);
     fw->frames_outstanding++;
     *start_us = start;

@@ -13,6 +13,7 @@ int8_t proto_body_len(uint8_t type)
     case MSG_PING: return BODY_PING;
     case MSG_CONFIG: return BODY_CONFIG;
     case MSG_STOP: return BODY_STOP;
+    case MSG_PULSE_BY: return BODY_PULSE_BY;
     case MSG_INFO: return BODY_INFO;
     case MSG_ACK: return BODY_ACK;
     case MSG_PONG: return BODY_PONG;

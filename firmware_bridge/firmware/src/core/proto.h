@@ -22,6 +22,7 @@ enum proto_type {
     MSG_PING = 0x03,
     MSG_CONFIG = 0x04,
     MSG_STOP = 0x05,
+    MSG_PULSE_BY = 0x06,
     MSG_INFO = 0x81,
     MSG_ACK = 0x82,
     MSG_PONG = 0x83,
@@ -43,10 +44,11 @@ enum proto_type {
 #define BODY_HEARTBEAT 17u
 #define BODY_CONFIG 9u
 #define BODY_STOP 0u
+#define BODY_PULSE_BY 8u
 #define BODY_STOPPED 4u
 #define BODY_ERROR 3u
 
-/* ERROR.code values. */
+/* ERROR.code values (the Python twin: firmware_bridge.messages.ErrorCode). */
 enum proto_error {
     ERR_BAD_CRC = 1,
     ERR_BAD_LENGTH = 2,
@@ -54,7 +56,8 @@ enum proto_error {
     ERR_BAD_ARG = 4,
     ERR_BUSY = 5,
     ERR_OVERRUN = 6,
-    ERR_NOT_CONFIGURED = 7
+    ERR_NOT_CONFIGURED = 7,
+    ERR_LATE = 8
 };
 
 /* HEARTBEAT.status bits. */

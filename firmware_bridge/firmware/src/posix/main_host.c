@@ -3,6 +3,10 @@
  * serves until SIGTERM or SIGINT. Time is CLOCK_MONOTONIC in microseconds;
  * the sync output and the photodiode are the simulated board of hal_sim.c.
  *
+ * SIGUSR1 is the reset button: the device reboots with the pty open (clock
+ * restarted unless --monotonic-clock, configuration and queues lost, output
+ * idle), like a board whose USB bridge stays enumerated across an MCU reset.
+ *
  * Options:
  *   --photodiode-latency-us N  simulated display: photodiode edge N us after
  *                              each active sync edge (patch toggles per frame)
@@ -35,6 +39,7 @@
 #include "../sim/hal_sim.h"
 
 static volatile sig_atomic_t g_stop;
+static volatile sig_atomic_t g_reset;
 static uint64_t g_boot_us;
 static uint32_t g_offset_us;
 static int g_monotonic_clock;
@@ -53,8 +58,10 @@ static uint32_t host_clock_us(void)
 
 static void on_signal(int sig)
 {
-    (void)sig;
-    g_stop = 1;
+    if (sig == SIGUSR1)
+        g_reset = 1;
+    else
+        g_stop = 1;
 }
 
 static int usage(const char *prog)
@@ -144,10 +151,24 @@ static int poll_timeout_ms(void)
     return dt < 5000 ? (dt + 999) / 1000 : 5;
 }
 
-static void serve(int fd, fw_t *fw)
+/* The reset button (SIGUSR1): output idle, then power-on state. */
+static void reboot(fw_t *fw, const sim_params_t *p)
+{
+    hal_out_safe(fw->cfg.polarity);
+    if (!g_monotonic_clock)
+        g_boot_us = monotonic_us();
+    sim_init(p, host_clock_us);
+    fw_init(fw);
+}
+
+static void serve(int fd, fw_t *fw, const sim_params_t *p)
 {
     uint8_t buf[512];
     while (!g_stop) {
+        if (g_reset) {
+            g_reset = 0;
+            reboot(fw, p);
+        }
         struct pollfd pfd = {fd, POLLIN, 0};
         int r = poll(&pfd, 1, poll_timeout_ms());
         if (r > 0 && (pfd.revents & POLLIN)) {
@@ -181,11 +202,12 @@ int main(int argc, char **argv)
     sa.sa_handler = on_signal;
     sigaction(SIGTERM, &sa, 0);
     sigaction(SIGINT, &sa, 0);
+    sigaction(SIGUSR1, &sa, 0);
     static fw_t fw;
     fw_init(&fw);
     printf("%s\n", path);
     fflush(stdout);
-    serve(fd, &fw);
+    serve(fd, &fw, &p);
     hal_out_safe(fw.cfg.polarity);
     if (p.edge_log)
         fclose(p.edge_log);

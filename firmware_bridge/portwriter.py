@@ -1,0 +1,205 @@
+"""The one write path to the sync device: ``seq`` numbering, the write lock, the pulse fast path.
+
+Every message gets the next ``seq`` and goes out under one short lock (seq
+allocation + encode + one write), so the device sees the seqs in wire order.
+:meth:`PortWriter.write_pulse` -- the loop thread's call, right after present
+-- takes that lock without waiting (``acquire(blocking=False)``), encodes into
+a preallocated buffer and does one non-blocking write: a pulse that finds the
+lock held, the link down or the OS buffer full is not sent, and its
+:class:`~firmware_bridge.pulses.PulseStatus` says why. Nothing is queued.
+
+So that the loop thread never finds the lock held in steady state, it is then
+the only writer: the reader thread does not write its periodic clock-sync PING
+itself while pulses flow but asks for it (:meth:`PortWriter.maybe_ping`), and
+the next pulse write carries the PING right behind the PULSE (one write; the
+PING's send time is the pulse's). The reader writes only during the
+handshake, at STOP, and PINGs when no pulse has gone out for
+``PING_HANDOFF_NS``.
+
+With firmware that knows it, a pulse goes out as PULSE_BY with a deadline:
+the present time mapped to device time (clock sync) plus ``max_pulse_delay_us``;
+a pulse held up anywhere on its way is then refused by the device (ERROR LATE)
+instead of being emitted late.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from firmware_bridge import messages as m
+from firmware_bridge.clocksync import ClockSync
+from firmware_bridge.linkevents import LinkCounters
+from firmware_bridge.pulses import PulseLedger, PulseStatus
+from firmware_bridge.transports import DisconnectedError, Transport
+
+#: PING tokens awaiting their PONG (older ones are forgotten: lost PONGs)
+PINGS_OUTSTANDING = 64
+#: a PING is handed to the pulse writer while a pulse went out this recently; not taken so long: sent here
+PING_HANDOFF_NS = 100_000_000
+_DELIMITER = b"\x00"
+
+
+class PortWriter:
+    """Writes to ``transport`` for a :class:`~firmware_bridge.hostlink.Link`.
+
+    Attributes
+    ----------
+    lock : threading.Lock
+        Held around every write, and by the link around anything that changes
+        whether pulses may go out (``up``), closes the port or resolves the ledger.
+    up : bool
+        Pulses may be written; read without the lock by the fast path.
+    down_status : PulseStatus
+        What a pulse gets while ``up`` is False.
+    deadlines : bool
+        The device takes PULSE_BY (firmware >= 0.2), set per handshake.
+    """
+
+    def __init__(self, transport: Transport, clock, clock_sync: ClockSync, ledger: PulseLedger,
+                 counters: LinkCounters, ping_interval_ns: int, max_pulse_delay_us: int):
+        self.transport, self.clock, self.clock_sync = transport, clock, clock_sync
+        self.ledger, self.counters = ledger, counters
+        self.ping_interval_ns, self.max_pulse_delay_us = ping_interval_ns, max_pulse_delay_us
+        self.lock = threading.Lock()
+        self.up = False
+        self.down_status = PulseStatus.NO_DEVICE
+        self.deadlines = False
+        #: the frame id of the latest ``write_pulse`` call, whatever its outcome (-1: none yet)
+        self.last_frame_asked = -1
+        #: host ns at which each PING awaiting its PONG was written, by token
+        self.ping_h0: dict[int, int] = {}
+        self.write_error: Exception | None = None
+        self._seq = 0
+        self._torn = False  # a write left part of a frame on the wire: the next write starts with 0x00
+        self._encoder = m.PulseEncoder()
+        self._token = 0
+        self._next_ping_ns = 0
+        self._ping_request = -1  # token of a PING the next pulse write should carry
+        self._ping_request_ns = 0
+        self._last_pulse_ns = -(1 << 62)
+
+    def new_connection(self, now_ns: int) -> None:
+        """A new conversation (call with :attr:`lock` held): no torn frame, no PING request, PINGs afresh."""
+        self._torn, self._ping_request = False, -1
+        self.ping_h0.clear()
+        self._next_ping_ns = now_ns + self.ping_interval_ns
+        self.write_error = None
+
+    # --- the loop thread's path ---------------------------------------------------------
+    def write_pulse(self, frame_id: int) -> PulseStatus:
+        """Write the pulse of ``frame_id`` now, from the calling thread; never waits, never raises on I/O."""
+        self.last_frame_asked = frame_id
+        if not self.up:
+            return self.down_status
+        lock = self.lock
+        if not lock.acquire(False):
+            return PulseStatus.CONTENDED
+        try:
+            if not self.up:
+                return self.down_status
+            ledger = self.ledger
+            if ledger.full():
+                return PulseStatus.QUEUE_FULL
+            seq, token, t_ns = self._seq, self._ping_request, self.clock.now_ns()
+            n_pulse = self._encode(seq, frame_id, t_ns)
+            n = self._encoder.ping_after(n_pulse, (seq + 1) & 0xFF, token) if token >= 0 else n_pulse
+            slot = ledger.publish(frame_id, seq, t_ns)
+            written = self._write_nowait(self._encoder.view(n))
+            ledger.complete(slot, written >= n_pulse)
+            if written <= 0:
+                return PulseStatus.DISCONNECTED if written < 0 else PulseStatus.WOULD_BLOCK
+            self._last_pulse_ns = t_ns
+            self._seq = (seq + 1) & 0xFF  # a torn frame's seq may have been seen
+            if token >= 0 and written > n_pulse:
+                self._seq = (seq + 2) & 0xFF
+                self._ping_request = -1
+                if written == n:
+                    self.ping_h0[token] = t_ns
+                    self.counters.pings_with_pulse += 1
+            if written < n_pulse:
+                return PulseStatus.WOULD_BLOCK
+            self.counters.pulses_sent += 1
+            return PulseStatus.SENT
+        finally:
+            lock.release()
+
+    def _encode(self, seq: int, frame_id: int, t_ns: int) -> int:
+        if self.deadlines:
+            device_us = self.clock_sync.to_device_us(t_ns)
+            if device_us >= 0:
+                self.counters.sent_with_deadline += 1
+                return self._encoder.pulse_by(seq, frame_id, device_us + self.max_pulse_delay_us)
+        return self._encoder.pulse(seq, frame_id)
+
+    def _write_nowait(self, wire) -> int:
+        """Bytes of ``wire`` written now (0: buffer full, -1: link lost); a short write marks the wire torn."""
+        tr = self.transport
+        try:
+            if self._torn:
+                if tr.write_nowait(_DELIMITER) != 1:
+                    return 0
+                self._torn = False
+            n = tr.write_nowait(wire)
+        except DisconnectedError as exc:
+            self.up, self.down_status, self.write_error = False, PulseStatus.DISCONNECTED, exc
+            return -1
+        if 0 < n < len(wire):
+            self._torn = True
+            self.counters.pulse_writes_torn += 1
+        return n
+
+    # --- everything else (waits if need be; not for the loop thread) --------------------
+    def send(self, msg: m.Message) -> int:
+        """Encode with the next ``seq`` and write all of it; returns the seq. Raises DisconnectedError."""
+        with self.lock:
+            return self.send_locked(msg)
+
+    def send_locked(self, msg: m.Message) -> int:
+        """:meth:`send` for a caller that holds :attr:`lock`."""
+        seq = self._seq
+        wire = m.encode(msg, seq)
+        if type(msg) is m.Ping:
+            self.ping_h0[msg.token] = self.clock.now_ns()
+            self.counters.pings_sent += 1
+        if self._torn:
+            self.transport.write(_DELIMITER)
+            self._torn = False
+        self.transport.write(wire)
+        self._seq = (seq + 1) & 0xFF
+        return seq
+
+    def send_ping(self) -> None:
+        """Send a PING now, from this thread (the connect burst, ``SyncClient.ping``)."""
+        self.send(m.Ping(self._next_token()))
+
+    def _next_token(self) -> int:
+        self._token = (self._token + 1) & 0xFFFFFFFF
+        if len(self.ping_h0) > PINGS_OUTSTANDING:
+            self.ping_h0.clear()  # PONGs lost long ago
+        return self._token
+
+    def ping_due_in_s(self, now_ns: int) -> float:
+        """Seconds until :meth:`maybe_ping` has something to do (the reader's read timeout is no longer)."""
+        due = self._ping_request_ns + PING_HANDOFF_NS if self._ping_request >= 0 else self._next_ping_ns
+        return max(due - now_ns, 0) / 1e9
+
+    def maybe_ping(self, now_ns: int) -> None:
+        """(Reader thread) When a PING is due: while pulses flow, ask the next pulse write to carry it;
+        else send it now. A request no pulse has taken within ``PING_HANDOFF_NS`` is sent here."""
+        if self._ping_request >= 0:
+            if now_ns - self._ping_request_ns < PING_HANDOFF_NS:
+                return
+            with self.lock:
+                token, self._ping_request = self._ping_request, -1
+                if token >= 0:
+                    self.send_locked(m.Ping(token))
+            return
+        if now_ns < self._next_ping_ns:
+            return
+        self._next_ping_ns = now_ns + self.ping_interval_ns
+        token = self._next_token()
+        if now_ns - self._last_pulse_ns < PING_HANDOFF_NS:
+            self._ping_request_ns = now_ns
+            self._ping_request = token
+        else:
+            self.send(m.Ping(token))
