@@ -1,20 +1,25 @@
 """``SyncClient``: the host side of the sync device (implements ``SyncDevice``).
 
 The 120 Hz loop thread calls :meth:`SyncClient.send_pulse` right after each
-present: the PULSE is encoded into a preallocated buffer and written to the
-port *now*, by that thread, with one non-blocking write; a pulse that cannot
-go out now is not sent (never queued, so never late) and the returned
-:class:`~firmware_bridge.pulses.PulseStatus` says why. The
-:class:`~firmware_bridge.hostlink.Link` owns the port and its reader thread
-(handshake, replies, reconnects, PINGs) and reports to this client through
-the :class:`~firmware_bridge.hostlink.LinkListener` callbacks; pulses that
+present: the pulse is encoded into a preallocated buffer and written to the
+port *now*, by that thread, with one non-blocking write
+(:class:`~firmware_bridge.portwriter.PortWriter`); a pulse that cannot go out
+now is not sent (never queued, so never late) and the returned
+:class:`~firmware_bridge.pulses.PulseStatus` says why. With firmware >= 0.2
+it carries a deadline, so a pulse held up on its way is refused by the
+device rather than emitted late. The :class:`~firmware_bridge.hostlink.Link`
+owns the port and its reader thread (handshake, replies, reconnects,
+liveness, reboots, PINGs) and reports to this client only through the
+:class:`~firmware_bridge.linkevents.LinkListener` callbacks. Pulses that
 went out but got no ACK are reported per frame by :meth:`drain_missing`,
+link changes with the first frame they affected by :meth:`drain_link_events`;
 every fault has a counter (:meth:`counters`).
 
 Records handed out (``drain_acks``/``drain_photodiode``) carry the device
 time unwrapped to 64-bit µs and the host monotonic ns it maps to (clock sync
-at the time of draining; -1 before the first PONG). Every queue is bounded
-(a log writer drains them every second or so); overflows are counted.
+of its own device clock at the time of draining; -1 before the first PONG).
+Every queue is bounded (a log writer drains them every second or so);
+overflows are counted.
 """
 
 from __future__ import annotations

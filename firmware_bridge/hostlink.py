@@ -222,10 +222,7 @@ class Link:
         self._event(LinkEventKind.REBOOT, first, f"{reason}; {n} pulses rebooted")
         try:
             self._handshake()
-        except DisconnectedError as exc:
-            self._lose(gen, exc, PulseStatus.DISCONNECTED, LinkEventKind.DISCONNECT)
-            return
-        except DeviceError as exc:  # it answers, but not the conversation: start over from the port
+        except DeviceError as exc:  # gone, or it answers but not the conversation: start over from the port
             self._lose(gen, exc, PulseStatus.DISCONNECTED, LinkEventKind.DISCONNECT)
             return
         self._go_up()
