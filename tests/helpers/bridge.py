@@ -22,6 +22,10 @@ from conftest import require, require_program
 from firmware_bridge.transports.sim import SimTransport
 
 VID, PID = 0x16C0, 0x05DC
+#: SyncClient options for tests of anything but lateness: on a loaded machine a pulse may reach the
+#: device more than the default 4 ms late and be refused (LATE); these tests want it emitted
+LENIENT = {"max_pulse_delay_ms": 1000.0}
+
 
 
 def wait_for(cond, timeout_s: float = 5.0) -> bool:
@@ -88,8 +92,6 @@ class FwHost:
     def edges(self) -> list[tuple[int, int]]:
         rows = [line.split(",") for line in self.edges_path.read_text().split()]
         return [(int(t), int(level)) for t, level in rows]
-
-
 def endpoint(address: int, attributes: int = 0x02) -> SimpleNamespace:
     return SimpleNamespace(bLength=7, bDescriptorType=5, bEndpointAddress=address, bmAttributes=attributes,
                            wMaxPacketSize=64, bInterval=0, bRefresh=0, bSynchAddress=0, extra_descriptors=[])
