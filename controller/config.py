@@ -62,6 +62,8 @@ class SyncConfig:
     url: str = "sim://"
     display_latency_ms: float = 0.0  # expected photodiode delay, used to join edges to frames
     connect_timeout_s: float = 5.0  # how long start-up waits for the device to answer
+    require_device: bool = False  # true: refuse to start without it (else run, log no_device, connect later)
+    max_pulse_delay_ms: float = 4.0  # a pulse the device cannot start within this of its send is refused
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,6 +172,7 @@ RULES = {
                       "a device URL such as serial:///dev/ttyACM0, usb://VID:PID or sim://"),
     "sync.display_latency_ms": Num(0, 1000),
     "sync.connect_timeout_s": Num(0.1, 600),
+    "sync.max_pulse_delay_ms": Num(0.1, 1000),
     "session.flush_interval_s": Num(0.01, 0.5),
     "session.mode": OneOf(MODES),
     "session.seed": Num(0, 2**63, integer=True, hi_open=True),

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import logging
+import time
 from pathlib import Path
 
 import numpy as np
@@ -78,12 +79,32 @@ def open_target(cfg: RigConfig, clock):
 
 
 def open_device(cfg: RigConfig):
+    """The sync client for ``sync.url``, connected if the device answers within ``connect_timeout_s``.
+
+    Without an answer the rig starts anyway (unless ``sync.require_device``): every
+    frame's pulse is logged ``no_device`` until the device appears, and the client
+    connects by itself when it does (a warning says so). A malformed URL is an error.
+    """
     try:
         from firmware_bridge.host import SyncClient
     except ImportError as exc:
         raise DeviceError(f"sync device {cfg.sync.url}: firmware_bridge.host is unavailable ({exc})",
                           hint="reinstall vpigeon (`pip install -e .`)") from None
-    return SyncClient(cfg.sync.url).open(timeout_s=cfg.sync.connect_timeout_s)
+    s = cfg.sync
+    client = SyncClient(s.url, max_pulse_delay_ms=s.max_pulse_delay_ms)
+    if s.require_device:
+        return client.open(timeout_s=s.connect_timeout_s)
+    client.open(wait=False)
+    deadline = time.monotonic() + s.connect_timeout_s
+    while not client.connected and time.monotonic() < deadline:
+        time.sleep(0.01)
+    if not client.connected:
+        err = getattr(client.link, "last_error", None)
+        logger.warning("sync device %s did not answer within %g s%s; running without it: frames are "
+                       "logged 'no_device' until it appears, then it connects by itself (set "
+                       "sync.require_device = true to refuse to start instead)", s.url,
+                       s.connect_timeout_s, f" ({err})" if err else "")
+    return client
 
 
 def apply_calibration(cfg: RigConfig, target) -> dict:

@@ -148,7 +148,6 @@ class SessionLog:
         self.unjoined_outcomes = 0
         self._stop = threading.Event()
         self._final = False
-        self._link_counts: dict[str, int] = {}
         self._db = connect(self.path, create=True)
         with self._db:
             self._db.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
@@ -236,15 +235,11 @@ class SessionLog:
         if counters is not None and time.monotonic() >= self._counters_due:
             self._counters_due = time.monotonic() + COUNTERS_EVERY_S
             self.set_meta("device_counters", counters())
-        link = getattr(src, "link", None)
-        counts = getattr(link, "counters", None)
-        if counts is not None:  # SyncClient: log each disconnect / reconnect since the last flush
-            url = getattr(getattr(src, "transport", None), "url", None)
-            for kind, attr in (("device_disconnect", "disconnects"), ("device_connect", "reconnects")):
-                now, before = getattr(counts, attr), self._link_counts.get(attr, getattr(counts, attr))
-                for n in range(before, now):
-                    self.event(kind, detail={"url": url, "count": n + 1})
-                self._link_counts[attr] = now
+        if hasattr(src, "drain_link_events"):  # connect / disconnect / timeout / reboot, at the first frame hit
+            url = getattr(getattr(getattr(src, "link", None), "transport", None), "url", None)
+            for kind, first_frame, host_ns, detail in src.drain_link_events():
+                self.event(getattr(kind, "value", str(kind)), first_frame if first_frame >= 0 else None,
+                           {"url": url, "detail": detail}, host_ns=host_ns)
 
     def _join_sync(self) -> None:
         """Join pending sync records; each is ``(a, device_us, host_ns, flushes_waited)``."""

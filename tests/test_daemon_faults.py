@@ -53,11 +53,12 @@ def test_calibration_for_another_resolution_is_refused_then_overridden(tmp_path,
     assert read_meta(_session(tmp_path))["calibration"]["matches_display"] is False
 
 
-def test_missing_device_is_a_clear_error(tmp_path, rig_bundle):
+def test_missing_device_is_a_clear_error_when_required(tmp_path, rig_bundle):
     require_egl()
     base = _table(config.load(write_config(tmp_path, rig_bundle)))
     base["sync"]["url"] = "serial:///dev/nonexistent-vpigeon"
     base["sync"]["connect_timeout_s"] = 0.5
+    base["sync"]["require_device"] = True  # (by default the daemon runs without it: test_daemon_no_device)
     with pytest.raises(DeviceError) as err:
         Daemon(config.from_dict(base), seconds=0.25, environ={}).run()
     assert "nonexistent-vpigeon" in str(err.value) and err.value.hint
@@ -69,9 +70,12 @@ def test_unplug_mid_run_is_logged_and_the_loop_keeps_running(tmp_path, rig_bundl
     base["sync"]["url"] = "sim://?disconnect_after=100&reconnect_ms=200&seed=2"
     assert Daemon(config.from_dict(base), seconds=3.0, environ={}).run() == 0
     path = _session(tmp_path)
-    kinds = [e["kind"] for e in read_events(path)]
+    events = read_events(path)
+    kinds = [e["kind"] for e in events]
     assert "device_disconnect" in kinds and "device_connect" in kinds, kinds
-    assert kinds.index("device_disconnect") < kinds.index("device_connect")
+    lost = kinds.index("device_disconnect")
+    assert "device_connect" in kinds[lost:]  # back after the unplug
+    assert events[lost]["frame_id"] is not None  # the event names the first frame it affected
     s = summarize(path)
     assert s["frames"] == 360  # the loop ran its 3 s through the unplug
     assert s["sync"]["missing_acks"] > 0  # frames sent while unplugged have no ACK: sync gaps
