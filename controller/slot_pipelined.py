@@ -37,7 +37,7 @@ from controller.records import (COL_DROP_REASON, COL_DROPPED, COL_FRAME, COL_MOD
                                 COL_SCHEDULED, COL_STARTED, NO_TIME, PULSE_NOT_ASKED, TIME_COLUMNS,
                                 DropReason, Mode)
 from controller.interfaces import ContentSource, RingRenderTarget
-from controller.slot_serial import pulse_status_code
+from controller.slot_serial import missed_slots, pulse_status_code
 from vpigeon.errors import ModelError
 
 #: decided slots whose record waits for its content (~34 s at 120 Hz)
@@ -185,21 +185,15 @@ class PipelinedStepper:
     def _dropped_batch(self, k: int, now: int) -> bool:
         """Drop every slot from k on that is missed at ``now`` (one decision); True if any."""
         run = self.run
-        if run.after_drop:
-            run.after_drop = False  # the slot after a drop batch is shown even if late (no spiral)
-            return False
-        if not run.schedule.is_missed(k, now):
-            return False
-        end = run.schedule.first_playable(k, now)
-        end = end if run.stop_at is None else min(end, run.stop_at)
-        for j in range(k, end):
+        batch = missed_slots(run, k, now)
+        for j in batch:
             self._decide(j, now, DropReason.MISSED)
             run.dropped += 1
             run.k = j + 1
             self._commit_ready()
-        self.content.fill(end)
-        run.after_drop = True
-        return True
+        if batch:
+            self.content.fill(batch.stop)
+        return len(batch) > 0
 
     # -- render ahead -----------------------------------------------------------------------
     def _render_ahead(self, k: int, until_ns: int, last: int | None = None) -> None:

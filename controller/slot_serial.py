@@ -28,6 +28,22 @@ from controller.records import (COL_DROP_REASON, COL_DROPPED, COL_FRAME, COL_MOD
                                 FrameRing, Mode)
 
 
+def missed_slots(run, k: int, now: int) -> range:
+    """The drop batch at slot ``k``: every slot from k on missed at ``now`` (one decision); empty if none.
+
+    The slot right after a batch is never in one (``run.after_drop``): it is shown even
+    if late, so drops cannot cascade into a frozen display. A non-empty batch sets it.
+    """
+    if run.after_drop:
+        run.after_drop = False
+        return range(k, k)
+    if not run.schedule.is_missed(k, now):
+        return range(k, k)
+    end = run.schedule.first_playable(k, now)
+    run.after_drop = True
+    return range(k, end if run.stop_at is None else min(end, run.stop_at))
+
+
 def pulse_status_code(status) -> int:
     """A device's ``send_pulse`` return value as the uint8 ``pulse_status`` column."""
     return PULSE_NOT_ASKED if status is None else int(status)
@@ -94,17 +110,10 @@ class SerialStepper:
 
     def _dropped_batch(self, k: int, now: int) -> bool:
         """Drop every slot from k on that is missed at ``now`` (one decision); True if any."""
-        run = self.run
-        if run.after_drop:
-            run.after_drop = False  # the slot after a drop batch is shown even if late (no spiral)
-            return False
-        if not run.schedule.is_missed(k, now):
-            return False
-        end = run.schedule.first_playable(k, now)
-        for j in range(k, end if run.stop_at is None else min(end, run.stop_at)):
+        batch = missed_slots(self.run, k, now)
+        for j in batch:
             self._drop_slot(j, now)
-        run.after_drop = True
-        return True
+        return len(batch) > 0
 
     def _drop_slot(self, k: int, detected: int) -> None:
         """Skip slot k: content computed and logged (``started`` = when the miss was seen)."""

@@ -107,6 +107,13 @@ def make_rig(table=None, model=None, clock=None, with_log=False, tmp_path=None):
     model = model or WalkModel()
     target, device = RecordingTarget(clock), RecordingDevice()
     factory = SessionFactory(cfg, model, device, with_log=with_log)
+    loop, runs = _recording_loop(clock, target, device, factory)
+    return loop, runs, target, device, clock
+
+
+def _recording_loop(clock, target, device, factory):
+    """A RigLoop whose sessions are collected in ``runs`` (to inspect their rings): (loop, runs)."""
+    from controller.loop import RigLoop
     runs = []
 
     def open_session(args, now_ns):
@@ -114,8 +121,7 @@ def make_rig(table=None, model=None, clock=None, with_log=False, tmp_path=None):
         runs.append(run)
         return run
 
-    loop = RigLoop(clock, target, device, open_session, factory.resolve_mode)
-    return loop, runs, target, device, clock
+    return RigLoop(clock, target, device, open_session, factory.resolve_mode), runs
 
 
 def ring_rows(run):
@@ -189,12 +195,5 @@ def make_pipelined_rig(table=None, model=None, clock=None, render_ahead=2, raste
     content = InlineContent(None, cfg.loop.content_ring, cfg.loop.content_ahead, clock)
     factory = SessionFactory(cfg, model, device, with_log=False, content=content)
     content.engine_factory = factory.engine
-    runs = []
-
-    def open_session(args, now_ns):
-        run = factory(args, now_ns)
-        runs.append(run)
-        return run
-
-    loop = RigLoop(clock, target, device, open_session, factory.resolve_mode)
+    loop, runs = _recording_loop(clock, target, device, factory)
     return loop, runs, target, device, clock, content
