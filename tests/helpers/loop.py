@@ -97,7 +97,6 @@ def make_rig(table=None, model=None, clock=None, with_log=False, tmp_path=None):
     from controller import config
     from controller.clock import FakeClock
     from controller.session_factory import SessionFactory
-    from controller.loop import RigLoop
 
     table = table or {}
     if tmp_path is not None:
@@ -183,7 +182,6 @@ def make_pipelined_rig(table=None, model=None, clock=None, render_ahead=2, raste
     from controller import config
     from controller.clock import FakeClock
     from controller.content_ring import InlineContent
-    from controller.loop import RigLoop
     from controller.session_factory import SessionFactory
 
     table = dict(table or {})
