@@ -7,9 +7,12 @@
 - :class:`VsyncClock`: a window with swap interval 1 is paced by its swap:
   ``present()`` returns after the vertical blank and its timestamp is the
   window target's. The clock wakes the loop ``lead_ns`` before each deadline
-  (default 3/4 of a period) so the frame is drawn in time for that vblank;
-  on a display that does not honour the swap interval the loop still runs at
-  the scheduled rate instead of running ahead.
+  (default 3/4 of a period) so the frame is swapped in time for that vblank
+  (the schedule is phase-locked to the vblanks, so deadline = vblank). When
+  the measured refresh shows that the swap does not wait for a vblank (vsync
+  off, Xvfb), the window target calls :meth:`VsyncClock.set_paced` with False
+  and the clock wakes at the deadline itself: waking early would present
+  early.
 - :class:`FakeClock`: time only moves when the code under test sleeps or a
   test advances it; used for exact, timing-free tests of the schedule.
 """
@@ -55,7 +58,11 @@ class VsyncClock(MonotonicClock):
 
     def __init__(self, lead_ns: int = 6_250_000, spin_ns: int = 300_000):
         super().__init__(spin_ns)
-        self.lead_ns = int(lead_ns)
+        self.paced_lead_ns = self.lead_ns = int(lead_ns)
+
+    def set_paced(self, paced: bool) -> None:
+        """Whether the display's swap waits for a vblank (False: no lead, wake at the deadline)."""
+        self.lead_ns = self.paced_lead_ns if paced else 0
 
     def sleep_until_ns(self, deadline_ns: int) -> None:
         super().sleep_until_ns(deadline_ns - self.lead_ns)

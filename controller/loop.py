@@ -38,7 +38,7 @@ from controller.interfaces import ContentSource
 from controller.modes import ContentEngine
 from controller.realtime import controlled_collect
 from controller.records import MODE_NAMES, FrameRing
-from controller.schedule import FrameSchedule
+from controller.schedule import FrameSchedule, anchor_schedule
 from vpigeon.errors import VPigeonError
 
 logger = logging.getLogger(__name__)
@@ -112,13 +112,18 @@ class SessionRun:
     mode: int = 0  # Mode code of the latest slot shown or dropped
     start_args: dict = dataclasses.field(default_factory=dict)
 
-    def begin(self, now_ns: int) -> None:
-        """Anchor the schedule: slot 0 at ``now_ns`` + ``lead_slots`` periods (once, never again)."""
-        s = self.schedule
-        t0_ns = now_ns + self.lead_slots * s.period_ns
-        self.schedule = FrameSchedule(t0_ns, s.rate_hz, s.drop_threshold)
+    def begin(self, now_ns: int, timing=None) -> None:
+        """Anchor the schedule: slot 0 at ``now_ns`` + ``lead_slots`` periods (once, never again).
+
+        ``timing``: the display's measured refresh (a vsync target's ``session_timing()``):
+        then the schedule runs on the measured rate and slot 0 is on a vblank.
+        """
+        self.schedule = anchor_schedule(self.schedule, now_ns, self.lead_slots, timing)
         if self.log is not None:
-            self.log.set_meta("t0_ns", t0_ns)
+            self.log.set_meta("t0_ns", self.schedule.t0_ns)
+            if timing is not None:
+                self.log.set_meta("period_ns", self.schedule.period_ns)
+                self.log.set_meta("display_timing", timing.as_dict())
 
     def event(self, kind: str, detail: dict, frame_id: int | None = None) -> None:
         if self.log is not None:
@@ -157,6 +162,9 @@ class RigLoop:
         self._idle_polls = 0
         self._pending: dict[int, Command] = {}
         self.shutdown_requested = False
+        # a vsync window: measured refresh at session start, events polled while idle
+        self._session_timing = getattr(target, "session_timing", None)
+        self._idle_hook = getattr(target, "idle", None)
 
     # -- commands ----------------------------------------------------------
     def submit(self, name: str, args: dict | None = None, reply=None) -> None:
@@ -205,13 +213,14 @@ class RigLoop:
         self.resolve_mode(args)  # validate before opening anything
         run = self.open_session(args, self.clock.now_ns())
         try:
+            timing = self._session_timing() if self._session_timing is not None else None
             self.stepper = self._make_stepper(run)
             self.stepper.prime()
         except BaseException:
             self.stepper = None
             self._end_log(run, "start_failed")
             raise
-        run.begin(self.clock.now_ns())  # anchored after the (slow) session open
+        run.begin(self.clock.now_ns(), timing)  # anchored after the (slow) session open
         if run.content is not None:
             run.content.anchor(run.schedule.t0_ns, run.schedule.rate_hz)
         self.run_ = run
@@ -255,7 +264,8 @@ class RigLoop:
         return self._close_session("stop")
 
     def _cmd_shutdown(self, args: dict) -> dict:
-        return self._close_session("shutdown") if self.run_ is not None else {}
+        why = str(args.get("reason", "shutdown"))  # e.g. "window closed (Esc)"
+        return self._close_session(why) if self.run_ is not None else {}
 
     def close_after_fault(self) -> None:
         """End a running session after a fault (the daemon closes the parts)."""
@@ -315,6 +325,8 @@ class RigLoop:
         self._idle_polls += 1
         if self._idle_polls % _COLLECT_EVERY_POLLS == 0:
             controlled_collect()  # the GC is disabled while the daemon runs; collect when idle
+        if self._idle_hook is not None:
+            self._idle_hook()  # a window's events (Esc, close) are seen while idle too
         self.clock.sleep_until_ns(now + _IDLE_POLL_NS)
 
     def stall(self, run: SessionRun, started_ns: int) -> None:

@@ -53,6 +53,16 @@ class DropReason(enum.IntEnum):
     MISSED = 1        # the loop reached the slot after its deadline + threshold (skip batch)
     NOT_RENDERED = 2  # its frame was not finished at the deadline (render ahead fell behind)
     NO_CONTENT = 3    # its pose was not computed at the deadline (content process behind)
+    MISSED_VBLANK = 4  # the frame before it flipped one or more vblanks late and took this slot's
+    #                    vblank (a jump of the driver's vblank counter, MSC); dropped to stay on time
+
+
+class PresentSource(enum.IntEnum):
+    """Where a frame's ``presented_ns`` came from (``flags[:, COL_PRESENT_SOURCE]``; 0 = not shown)."""
+
+    NONE = 0    # not presented (a dropped slot)
+    HOST = 1    # host monotonic clock when the target's present returned (swap + glFinish; offscreen flush)
+    DRIVER = 2  # the driver's flip time: UST of the vblank the swap happened at (GLX_OML_sync_control)
 
 
 #: int64 columns of ``FrameRing.times``, in order (all host monotonic ns except the ids).
@@ -64,9 +74,11 @@ TIME_COLUMNS = ("frame_id", "model_frame", "scheduled_ns", "started_ns", "pose_r
 (COL_FRAME, COL_MODEL_FRAME, COL_SCHEDULED, COL_STARTED, COL_POSE_READY, COL_RENDER_START,
  COL_RENDER_DONE, COL_PRESENTED, COL_PULSE) = range(len(TIME_COLUMNS))
 #: uint8 columns of ``FrameRing.flags``: ``pulse_status`` is the sync device's immediate
-#: outcome of the frame's pulse (``firmware_bridge.pulses.PulseStatus``; 255 = not asked)
-FLAG_COLUMNS = ("dropped", "mode", "patch_on", "drop_reason", "pulse_status")
-COL_DROPPED, COL_MODE, COL_PATCH, COL_DROP_REASON, COL_PULSE_STATUS = range(len(FLAG_COLUMNS))
+#: outcome of the frame's pulse (``firmware_bridge.pulses.PulseStatus``; 255 = not asked);
+#: ``present_source`` says which clock ``presented_ns`` is on (:class:`PresentSource`)
+FLAG_COLUMNS = ("dropped", "mode", "patch_on", "drop_reason", "pulse_status", "present_source")
+(COL_DROPPED, COL_MODE, COL_PATCH, COL_DROP_REASON, COL_PULSE_STATUS,
+ COL_PRESENT_SOURCE) = range(len(FLAG_COLUMNS))
 #: ``pulse_status`` of a frame whose pulse was not asked for (dropped, or a device without status)
 PULSE_NOT_ASKED = 255
 #: value of a timestamp that did not happen (dropped frame: no render/present/pulse)

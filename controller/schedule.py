@@ -25,10 +25,12 @@ from fractions import Fraction
 NS_PER_S = 1_000_000_000
 
 
-def exact_rate(rate_hz: float, max_denominator: int = 1001) -> Fraction:
-    """The rate as a fraction (``119.88`` -> ``120000/1001``)."""
+def exact_rate(rate_hz: float | Fraction, max_denominator: int = 1001) -> Fraction:
+    """The rate as a fraction (``119.88`` -> ``120000/1001``; a Fraction is kept as it is)."""
     if not rate_hz > 0:
         raise ValueError(f"rate must be > 0 Hz, got {rate_hz!r}")
+    if isinstance(rate_hz, Fraction):
+        return rate_hz
     return Fraction(rate_hz).limit_denominator(max_denominator)
 
 
@@ -39,17 +41,18 @@ class FrameSchedule:
     ----------
     t0_ns : int
         Deadline of slot 0 (host monotonic ns).
-    rate_hz : float
-        Display refresh rate (Hz).
+    rate_hz : float or Fraction
+        Display refresh rate (Hz); a float is made exact by :func:`exact_rate`.
     drop_threshold : float
         Lateness, as a fraction of the period, beyond which a slot is dropped.
     """
 
-    def __init__(self, t0_ns: int, rate_hz: float, drop_threshold: float = 0.5):
+    def __init__(self, t0_ns: int, rate_hz: float | Fraction, drop_threshold: float = 0.5):
         self.t0_ns = int(t0_ns)
-        self.rate_hz = float(rate_hz)
         self.drop_threshold = float(drop_threshold)
         rate = exact_rate(rate_hz)
+        self.rate = rate  # exact
+        self.rate_hz = float(rate)
         self._num = NS_PER_S * rate.denominator  # deadline = t0 + k * num // den
         self._den = rate.numerator
         self.period_ns = NS_PER_S * rate.denominator // rate.numerator
@@ -81,3 +84,18 @@ class FrameSchedule:
         while j > k and not self.is_missed(j - 1, now_ns):
             j -= 1
         return j
+
+
+def anchor_schedule(schedule: FrameSchedule, now_ns: int, lead_slots: int, timing=None) -> FrameSchedule:
+    """The session's schedule: slot 0 ``lead_slots`` periods after ``now_ns``.
+
+    With a measured display ``timing`` (:class:`controller.render.refresh.DisplayTiming`)
+    that was paced by a vblank, the schedule runs on the measured rate and slot 0 is
+    put on a vblank (phase lock); otherwise on ``schedule``'s (configured) rate.
+    """
+    rate = schedule.rate if timing is None or timing.rate is None else timing.rate
+    period_ns = NS_PER_S * rate.denominator // rate.numerator
+    t0_ns = now_ns + lead_slots * period_ns
+    if timing is not None:
+        t0_ns = timing.phase_lock(t0_ns)
+    return FrameSchedule(t0_ns, rate, schedule.drop_threshold)

@@ -16,7 +16,10 @@ slots ahead into the target's ring of K + 1 framebuffers
 4. present: if slot k's frame is finished (its fence has signalled), show it
    with the photodiode patch (which alternates per presented frame), then
    send its sync pulse at once, from this thread; otherwise the slot is a
-   logged drop (``NO_CONTENT`` or ``NOT_RENDERED``) and nothing is pulsed;
+   logged drop (``NO_CONTENT`` or ``NOT_RENDERED``) and nothing is pulsed.
+   When the target counts vblanks (driver flip times) and slot k flipped
+   ``m`` vblanks late, the next ``m`` slots lost their vblanks to it and are
+   dropped (``MISSED_VBLANK``, :class:`controller.render.flip.FlipCounter`);
 5. commit the records of the decided slots whose content is in the ring
    (in slot order; a dropped slot's content is logged too, so replay stays
    exact), release those ring rows, wake the content producer, pet the watchdog.
@@ -30,11 +33,12 @@ from __future__ import annotations
 import numpy as np
 
 from controller.records import (COL_DROP_REASON, COL_DROPPED, COL_FRAME, COL_MODE, COL_MODEL_FRAME,
-                                COL_PATCH, COL_POSE_READY, COL_PRESENTED, COL_PULSE,
-                                COL_PULSE_STATUS, COL_RENDER_DONE, COL_RENDER_START,
+                                COL_PATCH, COL_POSE_READY, COL_PRESENT_SOURCE, COL_PRESENTED,
+                                COL_PULSE, COL_PULSE_STATUS, COL_RENDER_DONE, COL_RENDER_START,
                                 COL_SCHEDULED, COL_STARTED, NO_TIME, PULSE_NOT_ASKED, TIME_COLUMNS,
                                 DropReason, Mode)
 from controller.interfaces import ContentSource, RingRenderTarget
+from controller.render.flip import FlipCounter
 from controller.slot_serial import pulse_status_code
 from vpigeon.errors import ModelError
 
@@ -43,7 +47,7 @@ DECIDED_CAPACITY = 4096
 _PRIME_TIMEOUT_NS = 20_000_000_000
 _MIN_GUARD_NS = 1_000_000
 (_D_STARTED, _D_RENDER_START, _D_RENDER_DONE, _D_PRESENTED, _D_PULSE, _D_REASON, _D_PATCH,
- _D_STATUS) = range(8)
+ _D_STATUS, _D_SOURCE) = range(9)
 
 
 class PipelinedStepper:
@@ -71,7 +75,9 @@ class PipelinedStepper:
         self.fbo_slot = [-1] * self.n_fbo  # (n_fbo,) slot held by each framebuffer
         self.fbo_start_ns = [NO_TIME] * self.n_fbo
         self.fbo_done_ns = [NO_TIME] * self.n_fbo
-        self.decided = np.full((DECIDED_CAPACITY, 8), NO_TIME, np.int64)  # (C, 8) per decided slot
+        self.decided = np.full((DECIDED_CAPACITY, 9), NO_TIME, np.int64)  # (C, 9) per decided slot
+        self.flips = FlipCounter(loop.target)
+        self.missed_vblanks = 0  # of the frame presented last
         self.submit_ewma_ns = 1_000_000.0
         self.modes: dict[int, tuple] = {}  # request id -> (mode, seed, trial argument)
 
@@ -137,7 +143,9 @@ class PipelinedStepper:
             last = started
         run.k = k + 1
         self._commit_ready()
-        self.content.fill(k + 1)
+        if self.missed_vblanks:
+            self._drop_taken_vblanks(k + 1, last)
+        self.content.fill(run.k)
         if loop.notifier is not None:
             loop.notifier.watchdog(last)
 
@@ -164,7 +172,8 @@ class PipelinedStepper:
             self.fbo_done_ns[f] = started
         d[_D_STARTED], d[_D_RENDER_START], d[_D_RENDER_DONE] = started, self.fbo_start_ns[f], self.fbo_done_ns[f]
         d[_D_PRESENTED], d[_D_PULSE], d[_D_REASON] = presented, pulse, DropReason.NONE
-        d[_D_PATCH], d[_D_STATUS] = patch, pulse_status_code(status)
+        d[_D_PATCH], d[_D_STATUS], d[_D_SOURCE] = patch, pulse_status_code(status), self.flips.source()
+        self.missed_vblanks = self.flips.missed(k)
         run.patch_on = not patch
         run.presented += 1
         return pulse
@@ -176,6 +185,19 @@ class PipelinedStepper:
         d = self.decided[k % DECIDED_CAPACITY]
         d[:] = NO_TIME
         d[_D_STARTED], d[_D_REASON], d[_D_PATCH], d[_D_STATUS] = started, reason, 0, PULSE_NOT_ASKED
+        d[_D_SOURCE] = 0  # PresentSource.NONE
+        self.missed_vblanks = 0
+
+    def _drop_taken_vblanks(self, first: int, now: int) -> None:
+        """Drop the slots whose vblanks the late frame before them took (``MISSED_VBLANK``)."""
+        run = self.run
+        end = first + self.missed_vblanks
+        for j in range(first, end if run.stop_at is None else min(end, run.stop_at)):
+            self._decide(j, now, DropReason.MISSED_VBLANK)
+            run.dropped += 1
+            run.k = j + 1
+            self._commit_ready()
+        self.missed_vblanks = 0
 
     def _dropped_batch(self, k: int, now: int) -> bool:
         """Drop every slot from k on that is missed at ``now`` (one decision); True if any."""
@@ -246,6 +268,7 @@ class PipelinedStepper:
         t[COL_PRESENTED], t[COL_PULSE] = d[_D_PRESENTED], d[_D_PULSE]
         fl[COL_DROPPED], fl[COL_MODE], fl[COL_PATCH] = d[_D_REASON] != DropReason.NONE, ring.mode[i], d[_D_PATCH]
         fl[COL_DROP_REASON], fl[COL_PULSE_STATUS] = d[_D_REASON], d[_D_STATUS]
+        fl[COL_PRESENT_SOURCE] = d[_D_SOURCE]
         run.ring.pose[r] = ring.pose[i]
         run.ring.world_pos_mm[r] = ring.world_pos_mm[i]
         run.ring.world_rot[r] = ring.world_rot[i]

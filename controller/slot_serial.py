@@ -13,7 +13,9 @@ The first-wave loop, kept as the benchmark's baseline. One display slot ``k``:
    mode and the world pose (:class:`controller.modes.ContentEngine`);
 2. draw and present (the target waits for the frame); the photodiode patch
    alternates every presented frame;
-3. ``device.send_pulse(k)`` (and the sim device's ``on_present`` hook);
+3. ``device.send_pulse(k)`` (and the sim device's ``on_present`` hook); when
+   the target counts vblanks and the frame flipped ``m`` vblanks late, the
+   next ``m`` slots are dropped (``MISSED_VBLANK``: their vblanks were taken);
 4. the record goes into the preallocated :class:`controller.records.FrameRing`;
 5. the next slot's model step is computed ahead (``prepare_generate``) while
    the loop waits for the next deadline; then the watchdog heartbeat.
@@ -22,10 +24,11 @@ The first-wave loop, kept as the benchmark's baseline. One display slot ``k``:
 from __future__ import annotations
 
 from controller.records import (COL_DROP_REASON, COL_DROPPED, COL_FRAME, COL_MODE, COL_MODEL_FRAME,
-                                COL_PATCH, COL_POSE_READY, COL_PRESENTED, COL_PULSE,
-                                COL_PULSE_STATUS, COL_RENDER_DONE, COL_RENDER_START,
+                                COL_PATCH, COL_POSE_READY, COL_PRESENT_SOURCE, COL_PRESENTED,
+                                COL_PULSE, COL_PULSE_STATUS, COL_RENDER_DONE, COL_RENDER_START,
                                 COL_SCHEDULED, COL_STARTED, NO_TIME, PULSE_NOT_ASKED, DropReason,
-                                FrameRing, Mode)
+                                FrameRing, Mode, PresentSource)
+from controller.render.flip import FlipCounter
 
 
 def pulse_status_code(status) -> int:
@@ -40,6 +43,7 @@ class SerialStepper:
         self.loop, self.run = loop, run
         self.engine = run.engine
         self.on_present = getattr(loop.device, "on_present", None)
+        self.flips = FlipCounter(loop.target)
 
     def prime(self) -> None:
         """Nothing to compute ahead."""
@@ -75,6 +79,7 @@ class SerialStepper:
             loop.target.draw(engine.out_pos_mm, engine.out_rot, patch)
         render_done = clock.now_ns()
         presented = loop.target.present()
+        missed = self.flips.missed(k)
         if self.on_present is not None:
             self.on_present(patch, presented)
         status = loop.device.send_pulse(k)
@@ -82,13 +87,17 @@ class SerialStepper:
         i = run.ring.slot()
         fill_times(run.ring, i, k, model_frame, scheduled, started, pose_ready, pose_ready,
                    render_done, presented, pulse)
-        fill_content(run.ring, i, engine, DropReason.NONE, patch, pulse_status_code(status))
+        fill_content(run.ring, i, engine, DropReason.NONE, patch, pulse_status_code(status),
+                     self.flips.source())
         run.ring.commit()
         run.mode = engine.mode
         run.patch_on = not patch
         run.presented += 1
         run.k = k + 1
-        engine.prepare(k + 1)  # the next frame's model step, while waiting for its deadline
+        end = k + 1 + missed  # slots whose vblanks this late frame took
+        for j in range(k + 1, end if run.stop_at is None else min(end, run.stop_at)):
+            self._drop_slot(j, pulse, DropReason.MISSED_VBLANK)
+        engine.prepare(run.k)  # the next frame's model step, while waiting for its deadline
         if loop.notifier is not None:
             loop.notifier.watchdog(pulse)
 
@@ -106,7 +115,7 @@ class SerialStepper:
         run.after_drop = True
         return True
 
-    def _drop_slot(self, k: int, detected: int) -> None:
+    def _drop_slot(self, k: int, detected: int, reason: int = DropReason.MISSED) -> None:
         """Skip slot k: content computed and logged (``started`` = when the miss was seen)."""
         run, engine = self.run, self.engine
         scheduled = run.schedule.deadline_ns(k)
@@ -114,7 +123,7 @@ class SerialStepper:
         i = run.ring.slot()
         fill_times(run.ring, i, k, model_frame, scheduled, detected, self.loop.clock.now_ns(),
                    NO_TIME, NO_TIME, NO_TIME, NO_TIME)
-        fill_content(run.ring, i, engine, DropReason.MISSED, False, PULSE_NOT_ASKED)
+        fill_content(run.ring, i, engine, reason, False, PULSE_NOT_ASKED, PresentSource.NONE)
         run.ring.commit()
         run.mode = engine.mode
         run.dropped += 1
@@ -137,14 +146,19 @@ def fill_times(ring: FrameRing, i: int, k: int, model_frame: int, scheduled: int
     t[i, COL_PULSE] = pulse
 
 
-def fill_content(ring: FrameRing, i: int, engine, reason: int, patch: bool, pulse_status: int) -> None:
-    """Write the flags and poses of record ``i`` from the content engine's current slot."""
+def fill_content(ring: FrameRing, i: int, engine, reason: int, patch: bool, pulse_status: int,
+                 source: int) -> None:
+    """Write the flags and poses of record ``i`` from the content engine's current slot.
+
+    ``source``: the :class:`controller.records.PresentSource` of its ``presented_ns``.
+    """
     f = ring.flags
     f[i, COL_DROPPED] = reason != DropReason.NONE
     f[i, COL_MODE] = engine.mode
     f[i, COL_PATCH] = patch
     f[i, COL_DROP_REASON] = reason
     f[i, COL_PULSE_STATUS] = pulse_status
+    f[i, COL_PRESENT_SOURCE] = source
     ring.pose[i] = engine.frame
     ring.world_pos_mm[i] = engine.out_pos_mm
     ring.world_rot[i] = engine.out_rot

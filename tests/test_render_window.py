@@ -120,6 +120,6 @@ def test_no_display_is_a_clear_render_error():
     proc = subprocess.run([sys.executable, "-m", "vpigeon.cli", "preview", "--list-monitors"],
                           env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
-    assert "error: glfw could not initialise" in proc.stderr
-    assert "hint: run on the rig's X session" in proc.stderr
+    assert "error: no X display: DISPLAY is not set" in proc.stderr
+    assert "hint: set DISPLAY to the rig's X server" in proc.stderr
     assert "Traceback" not in proc.stderr
