@@ -36,7 +36,10 @@ class DisplayConfig:
     width_px: int = 1280
     height_px: int = 720
     target: str = "headless"  # "headless" | "window"
-    monitor: str = ""  # window target: monitor name or index ("" = primary)
+    monitor: str = ""  # window target: index or name from `vpigeon display list` ("" = the first)
+    fullscreen: bool = True  # window target: fullscreen on the monitor (rig), or a desktop window
+    mode_mismatch: str = "refuse"  # "refuse" | "warn": the monitor's mode / window is not width x height
+    allow_refresh_mismatch: bool = False  # warn instead of refusing when the measured refresh differs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,6 +156,7 @@ _CHECKS = {
     "display.width_px": lambda v: 16 <= v <= 16384,
     "display.height_px": lambda v: 16 <= v <= 16384,
     "display.target": lambda v: v in ("headless", "window"),
+    "display.mode_mismatch": lambda v: v in ("refuse", "warn"),
     "render.background": lambda v: all(0 <= c <= 1 for c in v),
     "render.photodiode_size_px": lambda v: 0 <= v <= 1000,
     "render.photodiode_corner": lambda v: v in ("top-left", "top-right", "bottom-left", "bottom-right"),

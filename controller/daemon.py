@@ -24,7 +24,8 @@ from controller.clock import MonotonicClock, VsyncClock
 from controller.config import RigConfig
 from controller.control import ControlServer
 from controller.loop import RigLoop
-from controller.parts import ModelShape, apply_calibration, open_content, open_device, open_target
+from controller.parts import (ModelShape, apply_calibration, close_on_window_close, open_content,
+                              open_device, open_target)
 from controller.realtime import enter_realtime, leave_realtime
 from controller.sdnotify import SdNotifier
 from controller.session_factory import SessionFactory
@@ -77,6 +78,7 @@ def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_mode
     if content is not None and getattr(content, "engine_factory", True) is None:
         content.engine_factory = factory.engine  # inline content: engines built here
     loop = RigLoop(clock, target, device, factory, factory.resolve_mode, notifier)
+    close_on_window_close(target, loop)
     return Rig(clock, model, content, target, device, factory, loop, calibration)
 
 

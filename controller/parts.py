@@ -66,15 +66,23 @@ def open_target(cfg: RigConfig, clock):
         from controller.render.headless import HeadlessTarget
         return HeadlessTarget(size, settings, clock=clock)
     from controller.render.window import WindowTarget
-    monitor = cfg.display.monitor
-    target = WindowTarget(monitor=int(monitor) if monitor.isdigit() else (monitor or 0),
-                          settings=settings, clock=clock)
-    reported = getattr(target, "refresh_hz", None)
-    if reported and abs(reported - cfg.display.refresh_hz) > 0.5:
-        logger.warning("monitor %s reports %.3f Hz but display.refresh_hz is %.3f Hz; the schedule "
-                       "uses the config value", getattr(target.monitor, "name", monitor), reported,
-                       cfg.display.refresh_hz)
+    d = cfg.display
+    target = WindowTarget(monitor=d.monitor or 0, settings=settings, clock=clock, fullscreen=d.fullscreen,
+                          size_px=size, mode_mismatch=d.mode_mismatch, refresh_hz=d.refresh_hz,
+                          allow_refresh_mismatch=d.allow_refresh_mismatch)
+    mode_hz = target.monitor.refresh_hz
+    if mode_hz and abs(mode_hz - d.refresh_hz) > 1e-3 * d.refresh_hz:
+        logger.warning("monitor %s's mode is %.3f Hz but display.refresh_hz is %g Hz; each session "
+                       "start measures the refresh and refuses a mismatch unless "
+                       "display.allow_refresh_mismatch", target.monitor.qualified_name, mode_hz,
+                       d.refresh_hz)
     return target
+
+
+def close_on_window_close(target, loop) -> None:
+    """Esc or closing a window target ends the session and the daemon (a ``shutdown`` command)."""
+    if hasattr(target, "on_close"):
+        target.on_close = lambda reason: loop.submit("shutdown", {"reason": reason})
 
 
 def open_device(cfg: RigConfig):

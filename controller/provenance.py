@@ -79,6 +79,7 @@ def display_identity(target) -> dict:
     size = list(getattr(target, "size_px", (0, 0)))
     out = {"target": type(target).__name__, "size_px": size, "monitor": name or
            ("headless" if monitor is None else str(monitor))}
+    out.update(target.describe() if callable(getattr(target, "describe", None)) else {})  # window facts
     if monitor is not None:
         for key in ("index", "size_px", "refresh_hz", "physical_size_mm", "position_px"):
             value = getattr(monitor, key, None)

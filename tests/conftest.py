@@ -56,21 +56,39 @@ def require_egl() -> None:
             "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri")
 
 
+class XvfbServer:
+    """A running Xvfb: ``display`` (":N"), ``proc`` (kill it to take the display away)."""
+
+    def __init__(self, display: str, proc: subprocess.Popen):
+        self.display, self.proc = display, proc
+
+
 @contextlib.contextmanager
-def run_xvfb(screen: str = "640x480x24"):
-    """Start Xvfb (skip locally / fail in CI when missing) and yield its ``DISPLAY`` (":N")."""
+def start_xvfb(*screens: str):
+    """Start Xvfb with one X screen per ``screens`` entry ("WxHxD"; skip locally / fail in CI when
+    missing) and yield an :class:`XvfbServer`."""
     xvfb = require_program("Xvfb", "apt-get install -y xvfb")
-    proc = subprocess.Popen([xvfb, "-displayfd", "1", "-screen", "0", screen, "-nolisten", "tcp"],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    args = [xvfb, "-displayfd", "1", "-nolisten", "tcp"]
+    for i, screen in enumerate(screens or ("640x480x24",)):
+        args += ["-screen", str(i), screen]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
     number = proc.stdout.readline().decode().strip()
     if not number:
         proc.kill()
         pytest.fail("Xvfb did not report its display number")
     try:
-        yield f":{number}"
+        yield XvfbServer(f":{number}", proc)
     finally:
-        proc.terminate()
+        if proc.poll() is None:
+            proc.terminate()
         proc.wait(timeout=10)
+
+
+@contextlib.contextmanager
+def run_xvfb(screen: str = "640x480x24", *more_screens: str):
+    """Start Xvfb (skip locally / fail in CI when missing) and yield its ``DISPLAY`` (":N")."""
+    with start_xvfb(screen, *more_screens) as server:
+        yield server.display
 
 
 @pytest.fixture

@@ -38,6 +38,7 @@ _RIG_COMMANDS = {
     "ctl": ("controller.cli_ctl", "control a running daemon: status, start, mode, stop, shutdown"),
     "session": ("controller.cli_session", "session logs: list DIR, summary, report --out DIR, export --csv|--npz|--nwb"),
     "replay": ("controller.cli_replay", "regenerate a session and verify it bit for bit"),
+    "display": ("controller.cli_display", "monitors a window target can use: `vpigeon display list [--json]`"),
     "preview": ("controller.cli_preview", "render a clip of the pigeon headless (.mp4, .gif, .png)"),
 }
 _CALIBRATION_COMMANDS = {

@@ -174,3 +174,20 @@ def watch_x_connection(dpy: int, on_lost) -> bool:
     set_io(handlers[0])
     set_exit(dpy, handlers[1], None)
     return True
+
+
+def hide_cursor(dpy: int, window: int) -> bool:
+    """Hide the pointer over ``window`` with XFixes (``XFixesHideCursor`` on glfw's connection).
+
+    Used instead of glfw's invisible cursor: that one is an ARGB cursor made on
+    the default screen, and Xvfb with several screens aborts (double free) when
+    a client that set it on screen 1 disconnects. False when libXfixes is missing.
+    """
+    try:
+        xfixes = ctypes.CDLL("libXfixes.so.3")
+    except OSError:
+        return False
+    hide = xfixes.XFixesHideCursor
+    hide.restype, hide.argtypes = None, [ctypes.c_void_p, ctypes.c_ulong]
+    hide(dpy, window)
+    return True

@@ -8,7 +8,7 @@ frame at any time.
 Two ways (``display.fullscreen``):
 
 - **fullscreen** (the rig): on the chosen monitor at its current video mode
-  (its native refresh), cursor hidden. ``display.width_px`` x ``height_px``
+  (its native refresh), cursor hidden (XFixes). ``display.width_px`` x ``height_px``
   must be that mode; a difference is refused, or warned about with
   ``display.mode_mismatch = "warn"`` (the frames then have the mode's size).
 - **windowed** (a desktop): a decorated, movable window of ``width_px`` x
@@ -50,7 +50,7 @@ import moderngl
 import numpy as np
 
 from controller.records import PresentSource
-from controller.render.flip import OmlFlips, watch_x_connection
+from controller.render.flip import OmlFlips, hide_cursor, watch_x_connection
 from controller.render.monitors import (NO_DISPLAY_HINT, MonitorInfo, list_monitors,  # noqa: F401
                                         select_monitor, split_display)
 from controller.render.refresh import MEASURE_S, DisplayTiming, check_timing, measure_timing
@@ -207,8 +207,12 @@ class WindowTarget(SceneTarget):
                                 info.position_px[1] + _WINDOW_OFFSET_PX)
         glfw.make_context_current(window)
         glfw.swap_interval(1)
+        self.cursor_hidden = False
         if self.fullscreen:
-            glfw.set_input_mode(window, glfw.CURSOR, glfw.CURSOR_HIDDEN)
+            self.cursor_hidden = hide_cursor(glfw.get_x11_display(), glfw.get_x11_window(window))
+            if not self.cursor_hidden:
+                glfw.set_input_mode(window, glfw.CURSOR, glfw.CURSOR_HIDDEN)
+                self.cursor_hidden = True
         return window
 
     def _install_callbacks(self) -> None:
@@ -256,10 +260,7 @@ class WindowTarget(SceneTarget):
             stamp = self._clock.now_ns() if self._clock is not None else time.monotonic_ns()
             self.present_source, self.present_msc = PresentSource.HOST, -1
         self._glfw.poll_events()
-        if self.lost is not None:
-            raise RenderError(f"display lost: {self.lost}",
-                              hint="reconnect the monitor / restart the X server, then restart the "
-                                   "daemon (the session was ended in its safe state)")
+        self._raise_if_lost()
         return stamp
 
     def present(self) -> int:
@@ -274,9 +275,16 @@ class WindowTarget(SceneTarget):
         return self._swap()
 
     def idle(self) -> None:
-        """Between sessions: poll the window's events (Esc, close, a lost display)."""
+        """Between sessions: poll the window's events (Esc, close); a lost display raises."""
         if not self._closed and self.lost is None:
             self._glfw.poll_events()
+        self._raise_if_lost()
+
+    def _raise_if_lost(self) -> None:
+        if self.lost is not None:
+            raise RenderError(f"display lost: {self.lost}",
+                              hint="reconnect the monitor / restart the X server, then restart the "
+                                   "daemon (the session was ended in its safe state)")
 
     # -- session start ---------------------------------------------------------------------
     def measure_swaps(self, seconds: float = MEASURE_S) -> DisplayTiming:
