@@ -42,7 +42,7 @@ MEASURE_S = 1.0
 MISMATCH_FRACTION = 0.001
 UNPACED_INTERVAL_NS = 1_000_000  # no display refreshes faster than 1 kHz
 PACED_SPREAD = 0.25
-SNAP_FRACTION = 2e-4
+SNAP_FRACTION = 5e-5  # 50 ppm: a standard rate only when the measurement cannot tell it apart
 MIN_SWAPS = 8
 NS_PER_S = 1_000_000_000
 
