@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -12,12 +13,17 @@ from conftest import require_program
 
 REPO = Path(__file__).resolve().parents[1]
 INSTALL = REPO / "systemd" / "install.sh"
-MAX_EXPOSURE = 3.0
+MAX_EXPOSURE = 2.0
+#: the X server the staged vpigeon-x.service names (systemd-analyze verify wants it to exist);
+#: the staging tests never start it except test_systemd_display.py, which needs Xvfb
+X_SERVER = shutil.which("Xvfb") or shutil.which("Xorg") or "/bin/true"
 
 
 def _install(prefix: Path, *extra: str) -> subprocess.CompletedProcess:
+    """Stage an install; ``--allow-hidden-paths`` because the checkout may be under /root or /tmp."""
     return subprocess.run(
-        ["bash", str(INSTALL), "--prefix", str(prefix), "--venv", str(REPO / ".venv"), *extra],
+        ["bash", str(INSTALL), "--prefix", str(prefix), "--venv", str(REPO / ".venv"),
+         "--x-server", X_SERVER, "--allow-hidden-paths", *extra],
         capture_output=True, text=True, check=False,
     )
 
@@ -34,7 +40,8 @@ def _unit(prefix: Path) -> Path:
 
 
 def test_install_fills_every_placeholder(staged):
-    for path in (_unit(staged), staged / "etc/udev/rules.d/99-vpigeon.rules"):
+    for path in (_unit(staged), staged / "etc/udev/rules.d/99-vpigeon.rules",
+                 staged / "etc/systemd/system/vpigeon-x.service"):
         text = path.read_text()
         assert not re.search(r"@[A-Z_]+@", text), f"unfilled placeholder in {path}"
     unit = _unit(staged).read_text()
@@ -57,6 +64,7 @@ def test_uninstall_removes_unit_and_rules(staged):
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert not _unit(staged).exists()
+    assert not (staged / "etc/systemd/system/vpigeon-x.service").exists()
     assert not (staged / "etc/udev/rules.d/99-vpigeon.rules").exists()
     assert (staged / "etc/vpigeon/rig.toml").exists(), "uninstall without --purge keeps the config"
 
@@ -87,8 +95,9 @@ def test_udev_rules_are_well_formed(staged):
 
 def test_systemd_analyze_verify(staged):
     analyze = require_program("systemd-analyze", "apt-get install systemd")
-    result = subprocess.run([analyze, "verify", str(_unit(staged))], capture_output=True, text=True)
-    assert result.returncode == 0, result.stdout + result.stderr
+    for unit in (_unit(staged), staged / "etc/systemd/system/vpigeon-x.service"):
+        result = subprocess.run([analyze, "verify", str(unit)], capture_output=True, text=True)
+        assert result.returncode == 0, result.stdout + result.stderr
 
 
 def test_security_exposure_within_target(staged):
@@ -103,7 +112,8 @@ def test_security_exposure_within_target(staged):
 def test_cli_front_end_runs_the_install_script(tmp_path):
     from vpigeon import cli
 
-    code = cli.main(["install-systemd", "--prefix", str(tmp_path), "--venv", str(REPO / ".venv")])
+    code = cli.main(["install-systemd", "--prefix", str(tmp_path), "--venv", str(REPO / ".venv"),
+                     "--x-server", X_SERVER, "--allow-hidden-paths"])
     assert code == 0
     assert _unit(tmp_path).is_file()
     assert cli.main(["install-systemd", "--uninstall", "--prefix", str(tmp_path)]) == 0
