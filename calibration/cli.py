@@ -36,6 +36,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--screen-yaw-deg", type=float, help="screen rotation about world z (deg)")
     p.add_argument("--png", type=Path, help="test pattern image (default: next to the calibration file)")
     p.add_argument("--grid-mm", type=float, default=10.0, help="grid spacing of the test pattern (mm)")
+    _add_show(p)
     p = sub.add_parser("gamma", help="fit photometer readings; store the shader's inverse LUT")
     add_common_options(p)
     p.add_argument("--measurements", type=Path, help="CSV: channel,level,luminance_cd_m2")
@@ -46,6 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--lut-size", type=int, default=1024, help="entries of the shader LUT")
     p.add_argument("--verify-steps", type=int, default=11, help="luminance steps of the verification render")
     p.add_argument("--png", type=Path, help="verification wedge image (default: next to the calibration file)")
+    _add_show(p)
     p = sub.add_parser("latency", help="photodiode-measured display latency")
     add_common_options(p, device=True)
     p.add_argument("--frames", type=int, default=600, help="frames of flashing (flashes = frames / flash-every)")
@@ -59,11 +61,26 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_show(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--show", action="store_true",
+                        help="also show the pattern(s) in the rig's window target, labelled "
+                             "(display.monitor; Space: next, Esc: end)")
+    parser.add_argument("--show-seconds", type=float, help="with --show: move on after this long")
+
+
+def _show(paths: list[Path], labels: list[str], args, ctx: CalibrationContext) -> None:
+    """Show ``paths`` in the window target with ``labels`` (plus monitor and resolution)."""
+    from calibration.show_window import show_in_window
+
+    where = f"monitor {ctx.monitor!r}, {ctx.resolution_px[0]}x{ctx.resolution_px[1]} px"
+    show_in_window(paths, [f"{text}\n{where}" for text in labels], args.config, args.show_seconds)
+
+
 def main(argv: list[str]) -> int:
     """Entry point; ``argv[0]`` is the command name (``calibrate``)."""
     args = _parser().parse_args(argv[1:])
     ctx = context_from_args(args, DEFAULT_CAL_FILE)
-    handlers = {"display": _display, "gamma": _gamma, "show": _show}
+    handlers = {"display": _display, "gamma": _gamma, "show": _describe}
     if args.step in ("latency", "clock"):
         from calibration import cli_device
 
@@ -88,29 +105,38 @@ def _display(args, ctx: CalibrationContext) -> int:
     print(f"test pattern {png}: 100 mm bars are {horizontal} px wide (expect {100 * ppm[0]:.1f}) "
           f"and {vertical} px tall (expect {100 * ppm[1]:.1f})")
     print("show the PNG full screen and check both bars measure 100 mm and the grid 10 mm with a ruler")
+    if args.show:
+        w_mm, h_mm = geom.screen_size_mm
+        _show([png], [f"ruler pattern: {args.grid_mm:g} mm grid, 100 mm bars (check with a ruler); "
+                      f"screen {w_mm:g} x {h_mm:g} mm, {ppm[0]:.3f} px/mm"], args, ctx)
     return 0
 
 
 def _gamma(args, ctx: CalibrationContext) -> int:
     if args.write_patches is not None:
-        return _write_patches(args.write_patches, ctx)
+        return _write_patches(args.write_patches, ctx, args)
     if args.measurements is None:
         raise CalibrationError("gamma: give --measurements FILE.csv (or --write-patches DIR to make the patches)",
                                hint="see docs/calibration.md, step 4")
     return _fit_gamma(args, ctx)
 
 
-def _write_patches(directory: Path, ctx: CalibrationContext) -> int:
+def _write_patches(directory: Path, ctx: CalibrationContext, args=None) -> int:
     from calibration.display import write_png
     from calibration.gamma_patches import patch_images
 
     rows = ["channel,level,luminance_cd_m2"]
+    shown, labels = [], []
     for name, channel, level, image in patch_images(ctx.resolution_px):
-        write_png(directory / name, image)
+        shown.append(write_png(directory / name, image))
+        labels.append(f"gamma patch {name}: {channel} at level {level:.6f} (8-bit {round(level * 255)}); "
+                      "read the photometer at the centre")
         rows.append(f"{channel},{level:.6f},")
     (directory / "measurements.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
     print(f"wrote {len(rows) - 1} patches and {directory / 'measurements.csv'}: show each patch full screen "
           "(no colour management), read the photometer, fill in luminance_cd_m2")
+    if args is not None and args.show:
+        _show(shown, labels, args, ctx)
     return 0
 
 
@@ -139,10 +165,14 @@ def _fit_gamma(args, ctx: CalibrationContext) -> int:
         print(f"  {req:9.3f} -> {got:9.3f}  (drive {level:.4f})")
     print(f"max error {100 * check.max_relative_error():.2f} % of the range; measure the wedge's patches with the"
           f" photometer to confirm on the screen")
+    if args.show:
+        _show([png], [f"gamma verification wedge: {len(check.requested_cd_m2)} steps, "
+                      f"{check.requested_cd_m2[0]:.3g}..{check.requested_cd_m2[-1]:.4g} cd/m2 requested "
+                      f"({args.model} LUT)"], args, ctx)
     return 0
 
 
-def _show(args, ctx: CalibrationContext) -> int:
+def _describe(args, ctx: CalibrationContext) -> int:
     from calibration.calfile import read_calibration
     from calibration.show import describe
 

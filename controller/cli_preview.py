@@ -5,6 +5,7 @@ Usage::
     vpigeon preview --bundle B --seconds 5 --out walk.mp4 [--seed S] [--resolution WxH]
     vpigeon preview --data trial.npz --seconds 5 --out walk.gif [--sequence K]
     vpigeon preview --list-monitors
+    vpigeon preview --window [--monitor M] [--fullscreen] [--seconds S] [--resolution WxH]
 
 Poses come from the runtime model of bundle ``B`` (``RuntimeModel``, free
 generation from the bundle's seed history with noise seed ``S``), integrated
@@ -20,6 +21,11 @@ a PNG is the clip's last frame. MP4 is written by the ffmpeg that the
 ``imageio-ffmpeg`` wheel ships (H.264, yuv420p, even sizes only).
 A follow camera keeps the walking bird in view (``--fixed-camera``: the
 rig's default camera instead).
+
+``--window`` shows the bird live instead, in a desktop window of
+``--resolution`` on monitor ``--monitor`` (``vpigeon display list``; ``--fullscreen``
+for the monitor's own mode) through the rig's window target, one model frame
+per model period, until Esc, closing the window, or ``--seconds``.
 """
 
 from __future__ import annotations
@@ -111,16 +117,51 @@ def _build_parser() -> ArgumentParser:
     p.add_argument("--fixed-camera", action="store_true", help="use the default camera")
     p.add_argument("--list-monitors", action="store_true",
                    help="list the monitors a window target can use, and exit")
+    p.add_argument("--window", action="store_true",
+                   help="show the bird live in a window (Esc or closing it ends) instead of writing --out")
+    p.add_argument("--monitor", default="0", help="with --window: monitor index or name (0)")
+    p.add_argument("--fullscreen", action="store_true", help="with --window: fullscreen on the monitor")
     return p
 
 
 def _list_monitors() -> int:
-    from controller.render.window import list_monitors
+    from controller.render.monitors import format_table, list_monitors
 
-    for m in list_monitors():
-        print(f"{m.index}: {m.name!r} {m.size_px[0]}x{m.size_px[1]} @ {m.refresh_hz} Hz, "
-              f"{m.physical_size_mm[0]}x{m.physical_size_mm[1]} mm at {m.position_px}")
+    print("\n".join(format_table(list_monitors())))
     return 0
+
+
+def show_live(poses: Poses, fps: float, size_px: tuple[int, int], monitor: str, fullscreen: bool,
+              seconds: float | None, samples: int = 0, follow: bool = True) -> int:
+    """Show ``poses`` (at ``fps``) in a window target until Esc/close or ``seconds``; frames shown."""
+    import time
+
+    from controller.render.camera import FollowCamera
+    from controller.render.scene import RenderSettings
+    from controller.render.window import WindowTarget
+
+    target = WindowTarget(monitor, RenderSettings(samples=samples, photodiode_size_px=0),
+                          fullscreen=fullscreen, size_px=None if fullscreen else size_px,
+                          mode_mismatch="warn")
+    camera = FollowCamera(target.size_px, fps) if follow else None
+    period_ns, start = int(1e9 / fps), time.monotonic_ns()
+    end = None if seconds is None else start + int(seconds * 1e9)
+    shown = 0
+    try:
+        for k, pose in enumerate(poses):
+            _finite_or_raise(k, *pose)
+            due = start + k * period_ns
+            if target.should_close or (end is not None and due >= end):
+                break
+            if camera is not None:
+                target.set_camera(*camera.update(pose[0][0]))
+            target.draw(*pose, False)
+            time.sleep(max(0.0, (due - time.monotonic_ns()) / 1e9))
+            target.present()
+            shown += 1
+    finally:
+        target.close()
+    return shown
 
 
 def _pose_source(args) -> tuple[float, Poses, str]:
@@ -179,6 +220,16 @@ def main(argv: list[str]) -> int:
     args = _build_parser().parse_args(argv[1:])
     if args.list_monitors:
         return _list_monitors()
+    if args.window:
+        if args.seconds <= 0:
+            raise RenderError(f"--seconds {args.seconds} must be positive", hint="e.g. --seconds 5")
+        fps, poses, source = _pose_source(args)
+        seconds = args.seconds if "--seconds" in argv else None  # --window: until Esc unless given
+        print(f"showing {source} at {fps:g} fps in a window (Esc or close it to end)", flush=True)
+        count = show_live(poses, fps, parse_resolution(args.resolution), args.monitor, args.fullscreen,
+                          seconds, samples=0, follow=not args.fixed_camera)
+        print(f"showed {count} frame(s)")
+        return 0
     if args.out is None:
         raise RenderError("no --out file given", hint="pass --out walk.mp4 (or .gif, .png)")
     if args.seconds <= 0:

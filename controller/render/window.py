@@ -274,6 +274,26 @@ class WindowTarget(SceneTarget):
         self.ctx.copy_framebuffer(self.ctx.screen, fbo)
         return self._swap()
 
+    def show_image(self, image: np.ndarray) -> int:
+        """Present a still ``image`` (H, W, 3) uint8, row 0 at the top, of the framebuffer's size.
+
+        For calibration patterns (``vpigeon calibrate display|gamma --show``); allocates.
+        """
+        height, width = image.shape[:2]
+        if (width, height) != tuple(self.size_px):
+            raise RenderError(f"the image is {width}x{height} px but the window's framebuffer is "
+                              f"{self.size_px[0]}x{self.size_px[1]}",
+                              hint="make the pattern at the display's resolution (--resolution)")
+        texture = self.ctx.texture((width, height), 3, np.ascontiguousarray(image[::-1]).tobytes(),
+                                   alignment=1)
+        source = self.ctx.framebuffer(color_attachments=[texture])
+        try:
+            self.ctx.copy_framebuffer(self.ctx.screen, source)
+            return self._swap()
+        finally:
+            source.release()
+            texture.release()
+
     def idle(self) -> None:
         """Between sessions: poll the window's events (Esc, close); a lost display raises."""
         if not self._closed and self.lost is None:
