@@ -85,6 +85,17 @@ def _drop_reasons(run: dict) -> dict:
     return {DropReason(int(c)).name.lower(): int(n) for c, n in zip(codes, counts)}
 
 
+def present_sources(run: dict) -> dict:
+    """Shown frames by the clock of their ``presented_ns``, and the fraction with driver flip times."""
+    from controller.records import PresentSource
+    source, shown = run.get("present_source"), ~run["dropped"]
+    if source is None or not shown.any():
+        return {"driver": 0, "host": 0, "driver_fraction": None}
+    driver = int((source[shown] == PresentSource.DRIVER).sum())
+    return {"driver": driver, "host": int((source[shown] == PresentSource.HOST).sum()),
+            "driver_fraction": driver / int(shown.sum())}
+
+
 def _edges(run: dict, shown: np.ndarray) -> tuple[dict, dict]:
     edge = run.get("edge_ns")
     if edge is None:
@@ -114,6 +125,7 @@ def summarize(run: dict, period_ns: int) -> dict:
         "dropped": {"loop_skipped": int((~shown).sum()), "by_reason": _drop_reasons(run),
                     "grid_slots_without_new_frame": grid_slots_without_new_frame(
                         run["scheduled_ns"], run["presented_ns"], period_ns)},
+        "present_source": present_sources(run),
         "memory": {**memory_figures(run["rss_t_ns"], run["rss_bytes"], run["warmup_s"],
                                     totals["peak_rss_bytes"]), "tracemalloc": totals.get("tracemalloc")},
         "totals": totals,
@@ -196,6 +208,10 @@ def format_table(label: str, ours: dict, base: dict | None = None, ratio: dict |
     if base is not None:
         line += f" ({base_name}: dropped {base['dropped']['loop_skipped']} of {base['frames']})"
     lines.append(line)
+    src = ours.get("present_source") or {}
+    if src.get("driver_fraction") is not None:
+        lines.append(f"presented_ns from driver flip times: {src['driver']} of {src['driver'] + src['host']}"
+                     f" ({100 * src['driver_fraction']:.1f} %); host time after swap: {src['host']}")
     lines.append(f"peak RSS {m['peak_rss_bytes'] / 2**20:.1f} MiB, growth after warm-up "
                  f"{_mib(m['growth_after_warmup_bytes'])}, CPU per frame {ours['cpu_per_frame']['process_mean_us']:.0f}"
                  f" us (+ content process: {ours['cpu_per_frame']['processes_mean_us']:.0f} us)")

@@ -69,6 +69,9 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--tracemalloc", action="store_true",
                    help="also trace allocations of the rig run (slows it; growth after warm-up by line)")
     p.add_argument("--trial", help="playback trial (.npz); default: `vpigeon synth` into the work folder")
+    p.add_argument("--target", choices=("headless", "window"), default="headless",
+                   help="render target of every variant: headless (EGL) or window (fullscreen on "
+                        "monitor 0 of $DISPLAY, e.g. an Xvfb started with -screen 0 1280x720x24)")
     return p
 
 
@@ -145,7 +148,8 @@ def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
     permitted = fifo_permitted(FIFO_PRIORITY)
     prio = FIFO_PRIORITY if args.fifo == "on" and permitted is True else 0
     runs, info = {}, {"fifo_permitted": permitted, "fifo": args.fifo, "loop_priority": prio,
-                      "warmup_s": warmup_s, "naive_seconds": args.naive_seconds}
+                      "warmup_s": warmup_s, "naive_seconds": args.naive_seconds,
+                      "x_display": os.environ.get("DISPLAY") if args.target == "window" else None}
     if args.fifo == "on" and permitted is not True:
         info["fifo_refused"] = f"SCHED_FIFO not permitted ({permitted}); ran with ordinary scheduling"
     variants = _variants(args)
@@ -154,7 +158,7 @@ def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
         for name, ahead in tqdm(variants, desc="bench variants", unit="variant", disable=None):
             seconds = args.serial_seconds if name == "serial" and args.serial_seconds else args.seconds
             spec = RunSpec(seconds, size, args.mode, trial, url, prio, ahead, samples=args.samples,
-                           trace_memory=args.tracemalloc, content=args.content)
+                           trace_memory=args.tracemalloc, content=args.content, target=args.target)
             runs[name] = run_rig(spec, work_dir / name, min(warmup_s, seconds / 5))
         info["gl"] = next(iter(runs.values()))["totals"]["render"] if runs else None
     if args.naive_seconds > 0:
@@ -186,7 +190,8 @@ def build_report(args, argv: list[str], summaries: dict, info: dict) -> dict:
         "spec": {"seconds": args.seconds, "serial_seconds": args.serial_seconds or args.seconds,
                  "resolution": args.resolution, "mode": args.mode,
                  "load": args.load, "device": args.device, "rate_hz": 120.0, "samples": args.samples,
-                 "fifo": args.fifo, "render_ahead": args.render_ahead, "content": args.content},
+                 "fifo": args.fifo, "render_ahead": args.render_ahead, "content": args.content,
+                 "target": args.target, "x_display": info.get("x_display")},
         "machine": machine(info.get("gl")), "bundle": bundle_info(), "info": info, "variants": summaries,
         "ratios": ratios, "targets": {n: report.targets(summaries[n]) for n in rig_names},
     }
@@ -199,7 +204,7 @@ def main(argv: list[str]) -> int:
         work_dir = Path(args.out) if args.out else Path(tmp)
         runs, summaries, info = run_all(args, work_dir)
         result = build_report(args, argv, summaries, info)
-        label = f"{args.mode} {args.resolution} load {args.load} device {args.device}"
+        label = f"{args.mode} {args.resolution} load {args.load} device {args.device} target {args.target}"
         sched = FrameSchedule(0, 120.0)
         json_path = Path(args.json) if args.json else None
         png = (json_path.with_suffix(".png") if json_path else

@@ -25,7 +25,7 @@ from benchmarks.probes import MemorySampler, TimedModel, TimedRing, peak_rss_byt
 from controller import config as rig_config
 from controller.daemon import open_rig
 from controller.realtime import enter_realtime, leave_realtime
-from controller.session_read import read_frames
+from controller.session_read import read_frames, read_meta
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +55,10 @@ class RunSpec:
         Also trace allocations with ``tracemalloc`` (slower; growth after warm-up by line).
     content : str
         ``loop.content`` (``"process"`` or ``"inline"``) for K >= 1.
+    target : str
+        ``display.target``: ``"headless"`` (EGL offscreen) or ``"window"`` (the window target,
+        fullscreen on monitor 0 of ``$DISPLAY``; its mode is used even if it is not ``size_px``;
+        a refresh that is not paced by a vblank, as under Xvfb, is allowed and logged).
     """
 
     seconds: float
@@ -68,13 +72,17 @@ class RunSpec:
     samples: int = 0
     trace_memory: bool = False
     content: str = "process"
+    target: str = "headless"
 
 
 def rig_table(spec: RunSpec, work_dir: Path) -> dict:
     """The rig configuration (a parsed-TOML table) of a benchmark run."""
+    display = {"refresh_hz": spec.rate_hz, "width_px": spec.size_px[0], "height_px": spec.size_px[1],
+               "target": spec.target}
+    if spec.target == "window":
+        display.update(monitor="0", fullscreen=True, mode_mismatch="warn", allow_refresh_mismatch=True)
     return {
-        "display": {"refresh_hz": spec.rate_hz, "width_px": spec.size_px[0],
-                    "height_px": spec.size_px[1], "target": "headless"},
+        "display": display,
         "render": {"samples": spec.samples},
         "sync": {"url": spec.sync_url, "display_latency_ms": 4.0},
         "session": {"log_dir": str(work_dir / "sessions"), "mode": spec.mode,
@@ -143,7 +151,8 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
               "content_process_cpu_s": child_cpu1 - child_cpu0, "wall_s": (wall1 - wall0) / 1e9,
               "peak_rss_bytes": peak_rss_bytes(), "realtime": rt.as_dict(),
               "render_ahead": spec.render_ahead, "loop_dropped": rig.loop.last_session.get("dropped"),
-              "session_log": str(factory.log_path), "render": gl, "tracemalloc": traced}
+              "session_log": str(factory.log_path), "render": gl, "tracemalloc": traced,
+              "target": spec.target, "display_timing": read_meta(factory.log_path).get("display_timing")}
     return collect(factory.log_path, factory.ring, rss_t, rss, totals, warmup_s, n_slots)
 
 
@@ -174,7 +183,8 @@ def collect(log_path: Path, ring: TimedRing, rss_t: np.ndarray, rss: np.ndarray,
     dict
         ``scheduled_ns, started_ns, presented_ns, pulse_ns, edge_ns (n,) int64`` (``edge_ns``:
         the device's pulse edge on the host clock, -1 where unknown), ``dropped (n,) bool``,
-        ``drop_reason (n,)``, ``stages``: name -> ``(n,) int64`` ns, ``cpu_ns (n,)`` loop-thread
+        ``drop_reason (n,)``, ``present_source (n,)`` (:class:`controller.records.PresentSource`),
+        ``stages``: name -> ``(n,) int64`` ns, ``cpu_ns (n,)`` loop-thread
         CPU per slot, ``rss_t_ns``/``rss_bytes`` samples, ``warmup_s`` and ``totals``.
     """
     f = read_frames(log_path)
@@ -195,5 +205,6 @@ def collect(log_path: Path, ring: TimedRing, rss_t: np.ndarray, rss: np.ndarray,
     return {"scheduled_ns": f["scheduled_ns"], "started_ns": f["started_ns"],
             "presented_ns": f["presented_ns"], "pulse_ns": f["pulse_ns"],
             "edge_ns": f["device_pulse_host_ns"], "dropped": f["dropped"].astype(bool),
-            "drop_reason": f["drop_reason"], "stages": stages, "cpu_ns": cpu_ns,
+            "drop_reason": f["drop_reason"], "present_source": f["present_source"],
+            "stages": stages, "cpu_ns": cpu_ns,
             "rss_t_ns": rss_t, "rss_bytes": rss, "warmup_s": float(warmup_s), "totals": totals}
