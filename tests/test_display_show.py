@@ -90,11 +90,11 @@ def test_preview_window_shows_the_bird_until_esc(xvfb):
     assert "showed" in out
 
 
-@pytest.mark.parametrize("step, extra, what", [
-    ("display", [], "ruler pattern: 10 mm grid"),
-    ("gamma", ["--measurements", str(EXAMPLE_CSV), "--verify-steps", "5"], "gamma verification wedge"),
+@pytest.mark.parametrize("step, extra", [
+    ("display", []),  # the ruler pattern
+    ("gamma", ["--measurements", str(EXAMPLE_CSV), "--verify-steps", "5"]),  # the verification wedge
 ])
-def test_calibrate_show_puts_the_labelled_pattern_on_the_window_target(tmp_path, xvfb, step, extra, what):
+def test_calibrate_show_puts_the_labelled_pattern_on_the_window_target(tmp_path, xvfb, step, extra):
     require_egl()
     rig = tmp_path / "rig.toml"
     rig.write_text(RIG)

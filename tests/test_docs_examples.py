@@ -19,6 +19,9 @@ from test_daemon_helpers import require_egl
 #: (file, first line of the block) of every shell block that CI does not run
 NOT_RUN = {
     ("README.md", "make demo   # creates .venv, installs vpigeon, runs the main job on the bundled default"),
+    ("README.md", "python3 -m venv /opt/vpigeon && /opt/vpigeon/bin/pip install ."),
+    ("README.md", "systemctl start vpigeon-x.service"),
+    ("docs/calibration.md", "vpigeon calibrate display --config rig.toml --show"),
     ("docs/performance.md", "mkdir -p /tmp/vp-d9976e4 build/paper && git archive d9976e4 | tar -x -C /tmp/vp-d9976e4"),
     ("docs/performance.md", "vpigeon bench model --model build/paper-2layer --test-data build/paper/test.npz "
                             "--json build/bench-model.json"),
