@@ -50,7 +50,7 @@ while [ $# -gt 0 ]; do
     --x-auth) xauth=${2:?--x-auth needs a file}; shift 2 ;;
     --no-x-server) xunit=0; shift ;;
     --allow-hidden-paths) allow_hidden=1; shift ;;
-    -h|--help) sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) die "unknown option $1 (see --help)" ;;
   esac
 done

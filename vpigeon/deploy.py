@@ -1,7 +1,10 @@
 """``vpigeon install-systemd``: install the rig daemon as a systemd service.
 
 A thin front end to ``systemd/install.sh`` (the one implementation), so that a
-lab can install from the CLI it already uses. All options pass through.
+lab can install from the CLI it already uses. All options pass through: the
+daemon unit, the rig's X server unit (``vpigeon-x.service``; ``--monitor``,
+``--x-display``, ``--x-server``, ``--no-x-server``), the udev rules and a
+starting config with the window target (README, "Deploying on a rig PC").
 """
 
 from __future__ import annotations
