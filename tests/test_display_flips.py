@@ -143,3 +143,26 @@ def test_window_daemon_on_driver_flips_drops_the_slots_a_late_flip_took(tmp_path
         while out["dropped"][j]:
             j -= 1
         assert out["presented_ns"][j] - out["scheduled_ns"][j] >= 0.9 * period
+
+
+def test_an_unplugged_monitor_makes_the_next_present_fail_with_the_reason(xvfb):
+    out = run_isolated(xvfb, """
+        import json
+        from controller.render.window import WindowTarget
+        from vpigeon.errors import RenderError
+        target = WindowTarget(0)
+        glfw = target._glfw
+        on_monitor = target._callbacks[2]
+        on_monitor(glfw.get_monitors()[0], glfw.CONNECTED)  # a monitor plugged in: nothing happens
+        target.draw_blank(False)
+        target.present()
+        on_monitor(target._handle, glfw.DISCONNECTED)  # what glfw reports when the output goes away
+        try:
+            target.present()
+            error = None
+        except RenderError as exc:
+            error = str(exc)
+        target.close()
+        print(json.dumps({"error": error}))
+    """)
+    assert out["error"] == "display lost: monitor :{}.0/screen was disconnected".format(xvfb[1:])

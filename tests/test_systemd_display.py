@@ -94,7 +94,7 @@ def test_the_installed_units_commands_put_frames_on_the_x_server(tmp_path, rig_b
     staged_cfg = tmp_path / "root" / str(cfg).lstrip("/")
     text = staged_cfg.read_text()  # the installed config, made to run on this test machine:
     for old, new in (("width_px = 1280", "width_px = 320"), ("height_px = 720", "height_px = 240"),
-                     ('target = "window"', 'target = "window"\nallow_refresh_mismatch = true  # Xvfb'),
+                     ("allow_refresh_mismatch = false", "allow_refresh_mismatch = true"),  # Xvfb
                      ("fifo_priority = 50", "fifo_priority = 0"),
                      ('bundle = ""', f'bundle = "{rig_bundle}"'),  # small: the machine may be busy
                      ('"/var/lib/vpigeon/sessions"', f'"{tmp_path / "sessions"}"'),
