@@ -26,6 +26,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "bridge": ("benchmarks.bridge_pty", "sync-device round trips over a pty / sim:// and send_pulse cost"),
     "simavr": ("benchmarks.bridge_simavr", "sync-device round trips in simulated time under simavr"),
     "render": ("benchmarks.render_speed", "headless render time per frame"),
+    "timing": ("benchmarks.timing_targets", "the timing targets kept out of the tests (clock, flush, simavr, stall)"),
 }
 #: benchmark -> {option: "file" | "dir"}: the output paths checked before it runs
 OUTPUTS: dict[str, dict[str, str]] = {
@@ -105,8 +106,9 @@ def planned_rig_seconds(args: list[str]) -> float:
     """Wall time the rig benchmark plans: every loop variant's session plus the naive run (s)."""
     from benchmarks import rig_bench
     parsed, _ = rig_bench._parser("vpigeon bench").parse_known_args(args)
-    naive = min(parsed.seconds, 60.0) if parsed.naive_seconds is None else parsed.naive_seconds
-    return len(rig_bench._variants(parsed)) * parsed.seconds + max(0.0, naive)
+    total = sum(parsed.serial_seconds if name == "serial" and parsed.serial_seconds else parsed.seconds
+                for name, _ in rig_bench._variants(parsed))
+    return total + max(0.0, parsed.naive_seconds)
 
 
 def main(argv: list[str]) -> int:

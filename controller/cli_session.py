@@ -56,6 +56,8 @@ def format_summary(s: dict) -> str:
               "  pulses: " + (", ".join(f"{k} {v}" for k, v in y.get("pulse_status", {}).items())
                               or "no status reported"),
               "  events: " + ", ".join(f"{k} {v}" for k, v in s["events"].items()),
+              f"  end: log closed cleanly ({s['end_reason']})" if s["clean_end"] else "  end: NOT CLEAN -- the log was "
+              "never closed (daemon killed or crashed); up to the last 0.5 s of frames may be missing",
               "  verdict: " + verdict_line(s)]
     return "\n".join(lines)
 

@@ -13,6 +13,8 @@ import enum
 
 import numpy as np
 
+from firmware_bridge.pulses import PulseStatus
+
 
 class Mode(enum.IntEnum):
     """What the bird does; the code is stored in every frame record (``flags[:, COL_MODE]``).
@@ -73,14 +75,14 @@ TIME_COLUMNS = ("frame_id", "model_frame", "scheduled_ns", "started_ns", "pose_r
                 "render_start_ns", "render_done_ns", "presented_ns", "pulse_ns")
 (COL_FRAME, COL_MODEL_FRAME, COL_SCHEDULED, COL_STARTED, COL_POSE_READY, COL_RENDER_START,
  COL_RENDER_DONE, COL_PRESENTED, COL_PULSE) = range(len(TIME_COLUMNS))
-#: uint8 columns of ``FrameRing.flags``: ``pulse_status`` is the sync device's immediate
-#: outcome of the frame's pulse (``firmware_bridge.pulses.PulseStatus``; 255 = not asked);
+#: uint8 columns of ``FrameRing.flags``: ``pulse_status`` is the outcome of the frame's sync
+#: pulse (``firmware_bridge.pulses.PulseStatus``; ``NONE`` = not asked, e.g. a dropped slot);
 #: ``present_source`` says which clock ``presented_ns`` is on (:class:`PresentSource`)
 FLAG_COLUMNS = ("dropped", "mode", "patch_on", "drop_reason", "pulse_status", "present_source")
 (COL_DROPPED, COL_MODE, COL_PATCH, COL_DROP_REASON, COL_PULSE_STATUS,
  COL_PRESENT_SOURCE) = range(len(FLAG_COLUMNS))
 #: ``pulse_status`` of a frame whose pulse was not asked for (dropped, or a device without status)
-PULSE_NOT_ASKED = 255
+PULSE_NOT_ASKED = int(PulseStatus.NONE)
 #: value of a timestamp that did not happen (dropped frame: no render/present/pulse)
 NO_TIME = -1
 

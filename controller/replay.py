@@ -21,7 +21,7 @@ from controller import config as rig_config
 from controller.provenance import bundle_hashes, file_sha256
 from controller.session_factory import SessionFactory
 from controller.session_read import read_events, read_frames, read_meta
-from controller.session_ro import connect_ro
+from controller.session_log import connect
 from controller.session_trials import read_trials, trial_at, trial_bytes
 from vpigeon.errors import SessionError
 
@@ -102,7 +102,7 @@ class _TrialSource:
     def __init__(self, session, cfg, tmp: Path):
         self.session, self.tmp, self.notes = Path(session), tmp, []
         self.default = str(cfg.session.trial) if cfg.session.trial else None
-        db = connect_ro(session)
+        db = connect(session, read_only=True)
         try:
             self.rows = read_trials(db)
             self._bytes = {r["sha256"]: trial_bytes(db, r["sha256"], session) for r in self.rows}

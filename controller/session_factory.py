@@ -17,6 +17,7 @@ import sqlite3
 from pathlib import Path
 
 from controller.arena import Arena
+from controller.commands import check_arg, session_file
 from controller.config import RigConfig
 from controller.loop import SessionRun
 from controller.modes import ContentEngine
@@ -99,19 +100,21 @@ class SessionFactory:
         self.config_text = _read_config_text(cfg.source)  # read once, near config.load: what runs
 
     def resolve_mode(self, args: dict):
-        """``(mode, seed, trial)`` from a start/mode request, validated."""
-        mode = args.get("mode", self.cfg.session.mode)
-        if mode not in ("generate", "playback", "hold", "blank"):
-            raise ConfigError(f"mode {mode!r} is not one of generate, playback, hold, blank",
-                              hint="use e.g. `vpigeon ctl mode generate --seed 7`")
-        seed = int(args.get("seed", self.cfg.session.seed))
+        """``(mode, seed, trial)`` from a start/mode request, validated.
+
+        Raises only :class:`VPigeonError` subclasses: ``CommandError`` for a bad
+        mode or seed, ``ConfigError`` for a missing or mismatched trial, the
+        trial loader's ``DataFormatError`` for an unreadable trial file.
+        """
+        mode = check_arg("mode", "mode", args.get("mode", self.cfg.session.mode))
+        seed = check_arg("mode", "seed", args.get("seed", self.cfg.session.seed))
         trial = None
         if mode == "playback":
             path = args.get("trial") or self.cfg.session.trial
             if not path:
                 raise ConfigError("playback needs a trial (session.trial or --trial FILE)",
                                   hint="pass --trial FILE.npz (convert BVH/C3D with `vpigeon convert`)")
-            trial = load_trial(path)
+            trial = load_trial(check_arg("mode", "trial", str(path)))
             if abs(trial.fps - self.model_fps) > 1e-6:
                 raise ConfigError(f"{path}: trial fps {trial.fps:g} differs from the model's "
                                   f"{self.model_fps:g}", hint="resample it with `vpigeon convert "
@@ -155,7 +158,7 @@ class SessionFactory:
     def _open_log(self, args, mode, seed, schedule, ring, labels):
         from controller.session_observer import ObservedSessionLog
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-        path = Path(args.get("path") or self.cfg.session.log_dir / f"session-{stamp}.sqlite")
+        path = session_file(self.cfg.session.log_dir, args.get("path"), f"session-{stamp}.sqlite")
         meta = {**self._base_meta(), **labels, "seed": seed, "mode": mode,
                 "started_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(),
                 "t0_ns": schedule.t0_ns, "period_ns": schedule.period_ns, **self.extra_meta}

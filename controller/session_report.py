@@ -31,7 +31,7 @@ from pathlib import Path
 from controller import session_plots as plots
 from controller.session_figures import session_figures, thresholds, verdict_line
 from controller.session_read import read_events, read_frames, read_meta
-from controller.session_ro import connect_ro
+from controller.session_log import connect
 from controller.session_stats import lateness_ns
 from controller.session_trials import read_trials
 from vpigeon.cliutil import output_dir
@@ -45,7 +45,7 @@ img{max-width:100%}pre{background:#f6f6f6;padding:.5em;overflow-x:auto}"""
 def load_session(path: Path) -> tuple[dict, dict, list[dict], list[dict]]:
     """(frames, meta, events, trials) of one session file."""
     frames, meta, events = read_frames(path), read_meta(path), read_events(path)
-    db = connect_ro(path)
+    db = connect(path, read_only=True)
     try:
         trials = read_trials(db)
     finally:

@@ -13,10 +13,12 @@ slots ahead into the target's ring of K + 1 framebuffers
    ready, while there is time before the deadline (the vertex work runs in
    this thread; the rasteriser finishes the frame in its own threads);
 3. wait for the deadline ``t0 + k T`` (sleep, then spin);
-4. present: if slot k's frame is finished (its fence has signalled), show it
-   with the photodiode patch (which alternates per presented frame), then
-   send its sync pulse at once, from this thread; otherwise the slot is a
-   logged drop (``NO_CONTENT`` or ``NOT_RENDERED``) and nothing is pulsed.
+4. present: if slot k's frame is finished (its fence has signalled; the loop
+   waits for it up to the drop threshold, ``loop.drop_threshold`` of a period
+   after the deadline, as the serial loop may start a slot that late), show it
+   with the photodiode patch (which alternates per presented frame), then send
+   its sync pulse at once, from this thread; otherwise the slot is a logged
+   drop (``NO_CONTENT`` or ``NOT_RENDERED``) and nothing is pulsed.
    When the target counts vblanks (driver flip times) and slot k flipped
    ``m`` vblanks late, the next ``m`` slots lost their vblanks to it and are
    dropped (``MISSED_VBLANK``, :class:`controller.render.flip.FlipCounter`);
@@ -134,7 +136,10 @@ class PipelinedStepper:
         started = clock.now_ns()
         if 0 <= run.stall_at <= k:
             loop.stall(run, started)
-        reason = self._readiness(k, run.schedule.period_ns if follows_batch else 0)
+        # a frame not finished at the deadline may still be shown within the drop threshold, as in the
+        # serial loop (after a drop batch: within a period); later it is a logged drop
+        wait_ns = run.schedule.period_ns if follows_batch else run.schedule.threshold_ns
+        reason = self._readiness(k, max(0, deadline + wait_ns - clock.now_ns()))
         if reason == DropReason.NONE:
             last = self._present(k, started)
         else:

@@ -12,7 +12,6 @@ from controller import config
 from controller.content_proc import ContentProcess
 from controller.runtime_model import RuntimeModel
 from controller.session_factory import SessionFactory
-from test_daemon_helpers import rig_bundle  # noqa: F401
 from vpigeon.errors import ModelError
 
 

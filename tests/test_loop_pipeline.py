@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from controller.records import COL_DROP_REASON, COL_DROPPED, COL_FRAME, COL_PRESENTED, COL_SCHEDULED, DropReason
-from test_loop_helpers import make_pipelined_rig, make_rig, ring_rows
+from helpers.loop import make_pipelined_rig, make_rig, ring_rows
 
 PERIOD_NS = 8_333_333  # 1/120 s, floor
 

@@ -9,7 +9,6 @@ import pytest
 
 from conftest import require, require_egl
 from controller.realtime import Role, enter_realtime, leave_realtime, role_of, role_priority, thread_table
-from test_daemon_helpers import rig_bundle  # noqa: F401
 
 LOOP_PRIORITY = 50
 
@@ -103,7 +102,7 @@ def test_the_daemon_logs_the_layout_it_applied(tmp_path, rig_bundle):
     from controller import config
     from controller.daemon import Daemon
     from controller.session_read import read_meta
-    from test_daemon_helpers import write_config
+    from helpers.daemon import write_config
     cfg = config.load(write_config(tmp_path, rig_bundle, extra="[realtime]\nfifo_priority = 50\n"))
     assert Daemon(cfg, seconds=0.3, environ={}).run() == 0
     (session,) = (tmp_path / "sessions").glob("*.sqlite")

@@ -13,7 +13,8 @@ from controller import config
 from controller.daemon import Daemon
 from controller.session_read import read_frames, read_meta
 from vpigeon.cli import main as cli_main
-from test_daemon_helpers import require_egl, rig_bundle, write_config  # noqa: F401
+from conftest import require_egl
+from helpers.daemon import write_config
 
 
 @pytest.fixture(scope="module")

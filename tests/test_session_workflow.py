@@ -22,11 +22,11 @@ from controller.cli_session import main as session_main
 from controller.replay import replay
 from controller.session_list import list_sessions
 from controller.session_read import read_meta
-from controller.session_ro import connect_ro
+from controller.session_log import connect
 from controller.session_trials import read_trials
 from vpigeon.cli import main as cli_main
-from test_daemon_helpers import (require_egl, rig_bundle, start_daemon, stop_daemon,  # noqa: F401
-                                 wait_frames, wait_socket, write_config)
+from conftest import require_egl
+from helpers.daemon import start_daemon, stop_daemon, wait_frames, wait_socket, write_config
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +110,7 @@ def test_every_session_records_its_provenance(day):
     assert meta["versions"]["vpigeon"] and "git" in meta["versions"]
     assert meta["rig"]["sync"]["url"].startswith("sim://") and meta["rig"]["sync"]["firmware"]
     assert meta["calibration_sha256"] is None  # no calibration file configured
-    db = connect_ro(day["session"])
+    db = connect(day["session"], read_only=True)
     try:
         trials = read_trials(db)
     finally:

@@ -3,40 +3,19 @@
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
 
 from conftest import require_program
-
-REPO = Path(__file__).resolve().parents[1]
-INSTALL = REPO / "systemd" / "install.sh"
-MAX_EXPOSURE = 2.0
-#: the X server the staged vpigeon-x.service names (systemd-analyze verify wants it to exist);
-#: the staging tests never start it except test_systemd_display.py, which needs Xvfb
-X_SERVER = shutil.which("Xvfb") or shutil.which("Xorg") or "/bin/true"
-
-
-def _install(prefix: Path, *extra: str) -> subprocess.CompletedProcess:
-    """Stage an install; ``--allow-hidden-paths`` because the checkout may be under /root or /tmp."""
-    return subprocess.run(
-        ["bash", str(INSTALL), "--prefix", str(prefix), "--venv", str(REPO / ".venv"),
-         "--x-server", X_SERVER, "--allow-hidden-paths", *extra],
-        capture_output=True, text=True, check=False,
-    )
-
+from helpers.systemd import INSTALL, MAX_EXPOSURE, REPO, X_SERVER, _install, _unit  # noqa: F401
 
 @pytest.fixture
 def staged(tmp_path: Path) -> Path:
     result = _install(tmp_path, "--vid", "2341", "--pid", "0043", "--serial", "VP0001")
     assert result.returncode == 0, result.stderr
     return tmp_path
-
-
-def _unit(prefix: Path) -> Path:
-    return prefix / "etc/systemd/system/vpigeon.service"
 
 
 def test_install_fills_every_placeholder(staged):
