@@ -37,7 +37,7 @@ from typing import Any, Callable
 from controller.interfaces import ContentSource
 from controller.modes import ContentEngine
 from controller.realtime import controlled_collect
-from controller.records import MODE_NAMES, FrameRing
+from controller.records import FrameRing
 from controller.schedule import FrameSchedule, anchor_schedule
 from vpigeon.errors import VPigeonError
 
@@ -109,7 +109,8 @@ class SessionRun:
     info: dict = dataclasses.field(default_factory=dict)
     lead_slots: int = 3  # slot 0 is due this many periods after the session is ready
     after_drop: bool = False  # the next slot follows a drop batch: show it even if late
-    mode: int = 0  # Mode code of the latest slot shown or dropped
+    mode: str = "blank"  # the mode the session is in (the latest change accepted) ...
+    mode_from: int = 0  # ... from this slot on (a change applies at a slot the content reaches)
     start_args: dict = dataclasses.field(default_factory=dict)
 
     def begin(self, now_ns: int, timing=None) -> None:
@@ -243,6 +244,7 @@ class RigLoop:
         run = self.run_
         run.event("mode", {"mode": mode, "seed": seed, "trial": trial_arg, "model_step": model_step},
                   frame_id=slot)
+        run.mode, run.mode_from = mode, slot
         cmd = self._pending.pop(request_id, None)
         if cmd is not None and cmd.reply is not None:
             cmd.reply({"ok": True, "state": self.state.value, "mode": mode, "frame": slot})
@@ -295,10 +297,20 @@ class RigLoop:
     def _end_log(self, run: SessionRun, why: str) -> None:
         run.event("session_end", {"reason": why, "frames": run.k, "dropped": run.dropped})
         if run.log is not None:
+            self._settle_pulses()
             counters = getattr(self.device, "counters", None)
             if counters is not None:
                 run.log.set_meta("device_counters", counters())
             run.log.close()
+
+    def _settle_pulses(self, timeout_ns: int = 500_000_000) -> None:
+        """Before the log closes: let the last pulses' ACKs (or their timeouts) arrive, <= 0.5 s."""
+        counters = getattr(self.device, "counters", None)
+        if counters is None:
+            return
+        deadline = self.clock.now_ns() + timeout_ns
+        while counters().get("pending_acks", 0) and self.clock.now_ns() < deadline:
+            self.clock.sleep_until_ns(self.clock.now_ns() + 2_000_000)
 
     # -- running -------------------------------------------------------------
     def run(self) -> None:
@@ -347,7 +359,7 @@ class RigLoop:
         out = {"state": self.state.value, "sessions_done": self.sessions_done}
         if run is not None:
             out.update(frame=run.k, presented=run.presented, dropped=run.dropped,
-                       mode=MODE_NAMES.get(run.mode, "?"), session=run.info.get("path", ""),
+                       mode=run.mode, mode_from_frame=run.mode_from, session=run.info.get("path", ""),
                        render_ahead=run.render_ahead)
         elif self.last_session:
             out["last_session"] = self.last_session
