@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 from conftest import run_xvfb
-from display_helpers import ROOT, display_env
+from helpers.display import ROOT, display_env
 
 
 def test_bench_window_target_ours_and_serial(tmp_path):

@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 
 from conftest import run_xvfb
-from display_helpers import run_isolated
-from test_daemon_helpers import rig_bundle, write_config  # noqa: F401
+from helpers.display import run_isolated
+from helpers.daemon import write_config
 
 FAKE_OML = """
     import time
@@ -123,7 +123,7 @@ def test_window_daemon_on_driver_flips_drops_the_slots_a_late_flip_took(tmp_path
         "[display]\nwidth_px = 96\nheight_px = 64\n",
         '[display]\ntarget = "window"\nwidth_px = 160\nheight_px = 120\n'))
     import subprocess, sys, textwrap, json
-    from display_helpers import ROOT, display_env
+    from helpers.display import ROOT, display_env
     proc = subprocess.run([sys.executable, "-c", textwrap.dedent(DAEMON), str(cfg)],
                           env=display_env(xvfb), capture_output=True, text=True, timeout=180, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -12,7 +12,7 @@ import pytest
 from conftest import run_xvfb
 from controller.render.monitors import (EdidInfo, MonitorInfo, format_table, mode_refresh_hz,
                                         parse_edid, select_monitor, split_display)
-from display_helpers import ROOT, WINDOW_FACTS, display_env, run_isolated
+from helpers.display import ROOT, WINDOW_FACTS, display_env, run_isolated
 from vpigeon.errors import RenderError
 
 SCREENS = ("320x240x24", "200x160x24")  # two X screens of different sizes: the geometry tells them apart

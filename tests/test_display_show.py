@@ -14,7 +14,7 @@ import pytest
 
 from calibration.show_window import label_image
 from conftest import require_egl, run_xvfb
-from display_helpers import ROOT, display_env, press_key
+from helpers.display import ROOT, display_env, press_key
 
 EXAMPLE_CSV = Path(ROOT) / "docs" / "example-gamma.csv"
 RIG = """

@@ -17,8 +17,8 @@ import pytest
 
 from conftest import require_program
 from controller.session_read import read_frames
-from test_daemon_helpers import rig_bundle, wait_frames, wait_socket  # noqa: F401
-from test_systemd_units import INSTALL, REPO, X_SERVER, _install, _unit
+from helpers.daemon import wait_frames, wait_socket
+from helpers.systemd import INSTALL, REPO, X_SERVER, _install, _unit
 
 
 def _xunit(prefix: Path) -> Path:
