@@ -39,7 +39,10 @@ class DisplayConfig:
     width_px: int = 1280
     height_px: int = 720
     target: str = "headless"  # "headless" | "window"
-    monitor: str = ""  # window target: monitor name or index ("" = primary)
+    monitor: str = ""  # window target: index or name from `vpigeon display list` ("" = the first)
+    fullscreen: bool = True  # window target: fullscreen on the monitor (rig), or a desktop window
+    mode_mismatch: str = "refuse"  # "refuse" | "warn": the monitor's mode / window is not width x height
+    allow_refresh_mismatch: bool = False  # warn instead of refusing when the measured refresh differs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,6 +165,7 @@ RULES = {
     "display.height_px": Num(16, 16384, integer=True),
     "display.target": OneOf(("headless", "window")),
     "display.monitor": Text(256),
+    "display.mode_mismatch": OneOf(("refuse", "warn")),
     "render.background": Seq(Num(0, 1), 3),
     "render.photodiode_size_px": Num(0, 1000, integer=True),
     "render.photodiode_corner": OneOf(("top-left", "top-right", "bottom-left", "bottom-right")),

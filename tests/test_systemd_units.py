@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from conftest import require_program
-from helpers.systemd import INSTALL, MAX_EXPOSURE, REPO, _install, _unit  # noqa: F401
+from helpers.systemd import INSTALL, MAX_EXPOSURE, REPO, X_SERVER, _install, _unit  # noqa: F401
 
 @pytest.fixture
 def staged(tmp_path: Path) -> Path:
@@ -19,7 +19,8 @@ def staged(tmp_path: Path) -> Path:
 
 
 def test_install_fills_every_placeholder(staged):
-    for path in (_unit(staged), staged / "etc/udev/rules.d/99-vpigeon.rules"):
+    for path in (_unit(staged), staged / "etc/udev/rules.d/99-vpigeon.rules",
+                 staged / "etc/systemd/system/vpigeon-x.service"):
         text = path.read_text()
         assert not re.search(r"@[A-Z_]+@", text), f"unfilled placeholder in {path}"
     unit = _unit(staged).read_text()
@@ -42,6 +43,7 @@ def test_uninstall_removes_unit_and_rules(staged):
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert not _unit(staged).exists()
+    assert not (staged / "etc/systemd/system/vpigeon-x.service").exists()
     assert not (staged / "etc/udev/rules.d/99-vpigeon.rules").exists()
     assert (staged / "etc/vpigeon/rig.toml").exists(), "uninstall without --purge keeps the config"
 
@@ -72,8 +74,9 @@ def test_udev_rules_are_well_formed(staged):
 
 def test_systemd_analyze_verify(staged):
     analyze = require_program("systemd-analyze", "apt-get install systemd")
-    result = subprocess.run([analyze, "verify", str(_unit(staged))], capture_output=True, text=True)
-    assert result.returncode == 0, result.stdout + result.stderr
+    for unit in (_unit(staged), staged / "etc/systemd/system/vpigeon-x.service"):
+        result = subprocess.run([analyze, "verify", str(unit)], capture_output=True, text=True)
+        assert result.returncode == 0, result.stdout + result.stderr
 
 
 def test_security_exposure_within_target(staged):
@@ -88,7 +91,8 @@ def test_security_exposure_within_target(staged):
 def test_cli_front_end_runs_the_install_script(tmp_path):
     from vpigeon import cli
 
-    code = cli.main(["install-systemd", "--prefix", str(tmp_path), "--venv", str(REPO / ".venv")])
+    code = cli.main(["install-systemd", "--prefix", str(tmp_path), "--venv", str(REPO / ".venv"),
+                     "--x-server", X_SERVER, "--allow-hidden-paths"])
     assert code == 0
     assert _unit(tmp_path).is_file()
     assert cli.main(["install-systemd", "--uninstall", "--prefix", str(tmp_path)]) == 0
