@@ -48,8 +48,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--load", type=int, default=0, help="CPU-burning processes beside the rig (default 0)")
     p.add_argument("--fifo", choices=("off", "on"), default="off",
                    help="the real-time layout (SCHED_FIFO by role) for every variant (default off)")
-    p.add_argument("--render-ahead", type=int, default=2,
-                   help="frames rendered ahead by the pipelined loop (default 2)")
+    p.add_argument("--render-ahead", type=int, default=-1,
+                   help="frames rendered ahead by the pipelined loop (default -1: the target's, 2 headless, 1 window)")
     p.add_argument("--content", choices=("process", "inline"), default="process",
                    help="the pipelined loop's content source (default: its own process)")
     p.add_argument("--variants", default="ours,serial",

@@ -47,7 +47,7 @@ class RunSpec:
     fifo_priority : int
         SCHED_FIFO priority of the loop thread, the other roles below it (0 = ordinary scheduling).
     render_ahead : int
-        ``loop.render_ahead``: 0 is the serial loop, K >= 1 the pipeline.
+        ``loop.render_ahead``: 0 is the serial loop, K >= 1 the pipeline, -1 the target's default.
     rate_hz : float
     samples : int
         MSAA samples of the render target.
@@ -67,7 +67,7 @@ class RunSpec:
     trial: Path | None
     sync_url: str
     fifo_priority: int = 0
-    render_ahead: int = 2
+    render_ahead: int = -1
     rate_hz: float = 120.0
     samples: int = 0
     trace_memory: bool = False
@@ -150,7 +150,7 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
     totals = {"process_cpu_s": (cpu1.user + cpu1.system) - (cpu0.user + cpu0.system),
               "content_process_cpu_s": child_cpu1 - child_cpu0, "wall_s": (wall1 - wall0) / 1e9,
               "peak_rss_bytes": peak_rss_bytes(), "realtime": rt.as_dict(),
-              "render_ahead": spec.render_ahead, "loop_dropped": rig.loop.last_session.get("dropped"),
+              "render_ahead": cfg.loop.render_ahead, "loop_dropped": rig.loop.last_session.get("dropped"),
               "session_log": str(factory.log_path), "render": gl, "tracemalloc": traced,
               "target": spec.target, "display_timing": read_meta(factory.log_path).get("display_timing")}
     return collect(factory.log_path, factory.ring, rss_t, rss, totals, warmup_s, n_slots)

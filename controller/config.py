@@ -97,7 +97,7 @@ class LoopConfig:
     drop_threshold: float = 0.5  # fraction of a period
     spin_us: int = 300
     ring_records: int = 8192
-    render_ahead: int = 2  # frames rendered ahead (K); 0 = the serial loop (baseline)
+    render_ahead: int = -1  # frames rendered ahead (K); 0 = the serial loop; -1 = auto (see _resolve_loop)
     content_ahead: int = 16  # slots of content kept computed ahead of the schedule (> render_ahead)
     content_ring: int = 512  # content ring size (slots): how far the content may run ahead of a stalled loop
     content: str = "process"  # "process" (own process and GIL) or "inline" (the loop thread)
@@ -197,7 +197,7 @@ RULES = {
     "loop.drop_threshold": Num(0, 1, lo_open=True),
     "loop.spin_us": Num(0, 10_000, integer=True),
     "loop.ring_records": Num(64, 1_000_000, integer=True),
-    "loop.render_ahead": Num(0, 8, integer=True),
+    "loop.render_ahead": Num(-1, 8, integer=True),
     "loop.content_ahead": Num(2, 1024, integer=True),
     "loop.content_ring": Num(16, 65536, integer=True),
     "loop.content": OneOf(("process", "inline")),
@@ -241,8 +241,21 @@ def from_dict(table: dict, base_dir: str | Path = ".", source: str = "<dict>") -
             raise ConfigError(f"{source}: key {name} must be a table [{name}]")
         sections[name] = _section(name, globals()[cls] if isinstance(cls, str) else cls, raw,
                                   base_dir, source)
+    sections["loop"] = _resolve_loop(sections["loop"], sections["display"])
     _check_loop(sections["loop"], source)
     return RigConfig(**sections, source=source)
+
+
+#: ``loop.render_ahead = -1`` (auto) by display target: offscreen, present only draws the patch, so
+#: frames can be two slots ahead; a window's swap waits for every GL command queued before it
+#: (frames rendered ahead included: measured under Xvfb/llvmpipe), so it renders one ahead
+AUTO_RENDER_AHEAD = {"headless": 2, "window": 1}
+
+
+def _resolve_loop(loop: "LoopConfig", display: "DisplayConfig") -> "LoopConfig":
+    if loop.render_ahead >= 0:
+        return loop
+    return dataclasses.replace(loop, render_ahead=AUTO_RENDER_AHEAD[display.target])
 
 
 def _check_loop(loop: "LoopConfig", source: str) -> None:
