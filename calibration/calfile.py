@@ -43,7 +43,7 @@ __all__ = [
 
 FORMAT = "vpigeon-calibration"
 VERSION = 1
-SECTIONS = ("geometry", "gamma", "latency", "clock")
+SECTIONS = ("geometry", "gamma", "latency", "clock", "tracking")
 _log = logging.getLogger(__name__)
 _MISMATCH_HINT = ("re-run `vpigeon calibrate` on this monitor, or pass --allow-calibration-mismatch "
                   "(config: calibration.allow_mismatch = true) if you know the file still applies")

@@ -1,4 +1,4 @@
-"""``vpigeon calibrate display|gamma|latency|clock|show``.
+"""``vpigeon calibrate display|gamma|latency|clock|tracking|show``.
 
 Every step reads the rig config (``--config``; defaults otherwise) for the
 display's resolution and monitor, the sync URL and the calibration file
@@ -54,6 +54,13 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("clock", help="host <-> device clock offset and drift report")
     add_common_options(p, device=True)
     p.add_argument("--seconds", type=float, default=5.0, help="how long to measure")
+    p = sub.add_parser("tracking", help="fit the mocap frame -> world transform to marker points (Kabsch)")
+    add_common_options(p)
+    p.add_argument("--points", type=Path, required=True,
+                   help="CSV: mocap_x,mocap_y,mocap_z and world_x_mm,world_y_mm,world_z_mm (or screen_point)")
+    p.add_argument("--mocap-units", choices=("mm", "m"), default="mm", help="units of the mocap columns")
+    p.add_argument("--max-residual-mm", type=float, default=20.0,
+                   help="refuse the fit when a point is further off than this (default 20 mm)")
     p = sub.add_parser("show", help="print what a calibration file holds")
     add_common_options(p)
     return parser
@@ -63,7 +70,7 @@ def main(argv: list[str]) -> int:
     """Entry point; ``argv[0]`` is the command name (``calibrate``)."""
     args = _parser().parse_args(argv[1:])
     ctx = context_from_args(args, DEFAULT_CAL_FILE)
-    handlers = {"display": _display, "gamma": _gamma, "show": _show}
+    handlers = {"display": _display, "gamma": _gamma, "tracking": _tracking, "show": _show}
     if args.step in ("latency", "clock"):
         from calibration import cli_device
 
@@ -139,6 +146,30 @@ def _fit_gamma(args, ctx: CalibrationContext) -> int:
         print(f"  {req:9.3f} -> {got:9.3f}  (drive {level:.4f})")
     print(f"max error {100 * check.max_relative_error():.2f} % of the range; measure the wedge's patches with the"
           f" photometer to confirm on the screen")
+    return 0
+
+
+def _tracking(args, ctx: CalibrationContext) -> int:
+    from calibration.calfile import read_calibration, update_section
+    from calibration.geometry import DisplayGeometry
+    from calibration.tracking import SECTION, fit_rigid, read_points, screen_points_mm
+
+    screen = None
+    if ctx.cal_file.exists() and "geometry" in (doc := read_calibration(ctx.cal_file)):
+        screen = screen_points_mm(DisplayGeometry.from_dict(doc["geometry"], f"{ctx.cal_file}: geometry"))
+    mocap, world = read_points(args.points, args.mocap_units, screen)
+    fit = fit_rigid(mocap, world)
+    for i, (r, w) in enumerate(zip(fit.residuals_mm, world)):
+        print(f"  point {i + 1}: world {w.round(1).tolist()} mm, residual {r:.2f} mm")
+    print(f"residual rms {fit.rms_mm:.2f} mm, max {fit.residuals_mm.max():.2f} mm over {len(world)} points")
+    if fit.residuals_mm.max() > args.max_residual_mm:
+        raise CalibrationError(f"tracking: point {int(fit.residuals_mm.argmax()) + 1} is "
+                               f"{fit.residuals_mm.max():.1f} mm off the fit (more than --max-residual-mm "
+                               f"{args.max_residual_mm:g})", hint="check that point's numbers, the mocap units "
+                               "(--mocap-units m for metres) and that the marker sat exactly on the point")
+    update_section(ctx.cal_file, SECTION, fit.to_dict(len(world), args.mocap_units), ctx.monitor,
+                   ctx.resolution_px, allow_mismatch=ctx.allow_mismatch)
+    print(f"wrote the tracking transform (mocap -> world) to {ctx.cal_file}")
     return 0
 
 

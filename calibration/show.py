@@ -14,7 +14,8 @@ def describe(doc: dict, path: str | Path = "") -> list[str]:
     lines = [f"calibration {path} (format {doc['format']} v{doc['version']})",
              f"monitor {monitor['name']!r}" + (f" id {monitor['id']!r}" if monitor.get("id") else "")
              + f", {width}x{height} px; created {doc.get('created_utc')}, updated {doc.get('updated_utc')}"]
-    for section, fn in (("geometry", _geometry), ("gamma", _gamma), ("latency", _latency), ("clock", _clock)):
+    for section, fn in (("geometry", _geometry), ("gamma", _gamma), ("latency", _latency), ("clock", _clock),
+                        ("tracking", _tracking)):
         if section in doc:
             lines.append(f"{section} (measured {doc[section].get('measured_utc', '?')}): {fn(doc[section])}")
         else:
@@ -49,3 +50,9 @@ def _clock(c: dict) -> str:
     drift = (f"drift {c['drift_ppm']:+.2f} ± {c['drift_uncertainty_ppm']:.2f} ppm" if c.get("drift_fitted", True)
              else "drift not fitted")
     return f"offset {c['offset_us']:.1f} ± {c['offset_uncertainty_us']:.1f} µs, {drift}, min RTT {c['min_rtt_us']:.1f} µs"
+
+
+def _tracking(t: dict) -> str:
+    return (f"mocap -> world transform from {t['points']} points ({t.get('mocap_units', 'mm')}), residual rms "
+            f"{t['rms_mm']:.2f} mm, max {t['max_residual_mm']:.2f} mm, translation "
+            f"{[round(v, 1) for v in t['translation_mm']]} mm")

@@ -14,6 +14,7 @@ documented example is ``docs/example-rig.toml``.
 from __future__ import annotations
 
 import dataclasses
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -114,6 +115,65 @@ class CalibrationConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class TrackingConfig:
+    url: str = ""  # "" = no tracking input; lsl://NAME, sim://circle, sim:///trial.npz (controller.tracking)
+    units: str = "mm"  # units of the stream's positions: "mm" | "m"
+    quaternion: str = "wxyz"  # order of the stream's orientation quaternion: "wxyz" | "xyzw"
+    min_rate_hz: float = 100.0  # a stream whose nominal rate is outside [min, max] is refused
+    max_rate_hz: float = 500.0
+    connect_timeout_s: float = 5.0
+    lost_after_ms: float = 250.0  # no new sample for this long: open-loop generate until one comes
+    max_speed_mm_s: float = 3000.0  # a pose further from the last than this speed allows is a jump
+    jump_floor_mm: float = 30.0  # ... plus this much noise
+    behaviour: str = ""  # behaviour of `mode closedloop` without --behaviour ("" = the first)
+    content_lead_us: int = 7000  # closed loop: a slot is computed this long before its deadline
+    render_ahead: int = 1  # closed loop: frames rendered ahead
+    prefetch_frames: int = 8  # closed loop: model frames computed ahead of the slots
+    allow_uncalibrated: bool = False  # run without a tracking calibration (mocap frame = world frame)
+
+
+@dataclasses.dataclass(frozen=True)
+class BehaviourConfig:
+    """One ``[[behaviour]]`` table: what the bird does towards the live bird (controller/behaviours.py)."""
+
+    name: str = ""
+    kind: str = ""  # orient | approach | follow | avoid
+    away: bool = False  # orient: turn away from the live bird instead of towards it
+    turn_gain_per_s: float = 6.0  # heading error (rad) -> added turn rate (rad/s)
+    turn_integral_per_s2: float = 9.0  # integral of the heading error -> added turn rate (PI control)
+    max_turn_deg_per_s: float = 240.0  # strongest added turn rate
+    speed_scale: float = 1.0  # orient: the gait's ground speed while orienting (0 = turn on the spot)
+    distance_mm: float = 300.0  # approach: preferred distance; follow: distance behind the live bird
+    speed_gain_per_mm: float = 0.01  # approach/follow: speed scale per mm of distance error
+    max_speed_scale: float = 2.0  # approach/follow: fastest gait speed (x the generated one)
+    threshold_mm: float = 250.0  # avoid: react when the live bird is closer than this
+    hysteresis_mm: float = 50.0  # avoid: ... until it is this much further again
+    react: str = "freeze"  # avoid: "freeze" (hold the posture) | "retreat" (turn away and walk)
+    retreat_speed_scale: float = 1.5  # avoid/retreat: gait speed while retreating
+
+
+#: keys each behaviour kind uses besides ``name`` and ``kind`` (any other key is an error)
+BEHAVIOUR_KEYS = {
+    "orient": ("away", "turn_gain_per_s", "turn_integral_per_s2", "max_turn_deg_per_s", "speed_scale"),
+    "approach": ("turn_gain_per_s", "turn_integral_per_s2", "max_turn_deg_per_s", "distance_mm",
+                 "speed_gain_per_mm", "max_speed_scale"),
+    "follow": ("turn_gain_per_s", "turn_integral_per_s2", "max_turn_deg_per_s", "distance_mm",
+               "speed_gain_per_mm", "max_speed_scale"),
+    "avoid": ("threshold_mm", "hysteresis_mm", "react", "turn_gain_per_s", "turn_integral_per_s2",
+              "max_turn_deg_per_s", "retreat_speed_scale"),
+}
+#: the behaviours a rig has when its config lists no ``[[behaviour]]``
+DEFAULT_BEHAVIOURS = (
+    BehaviourConfig(name="orient", kind="orient"),
+    BehaviourConfig(name="orient_away", kind="orient", away=True),
+    BehaviourConfig(name="approach", kind="approach"),
+    BehaviourConfig(name="follow", kind="follow"),
+    BehaviourConfig(name="freeze", kind="avoid", react="freeze"),
+    BehaviourConfig(name="retreat", kind="avoid", react="retreat"),
+)
+
+
+@dataclasses.dataclass(frozen=True)
 class RigConfig:
     display: DisplayConfig = DisplayConfig()
     render: RenderConfig = RenderConfig()
@@ -125,14 +185,29 @@ class RigConfig:
     realtime: RealtimeConfig = RealtimeConfig()
     control: ControlConfig = ControlConfig()
     calibration: CalibrationConfig = CalibrationConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    behaviours: tuple = DEFAULT_BEHAVIOURS  # BehaviourConfig, from the [[behaviour]] tables
     source: str = "<defaults>"
 
+    def behaviour_index(self, name: str | None) -> int:
+        """Index of the behaviour called ``name`` (None or "": ``tracking.behaviour``, else the first)."""
+        name = name or self.tracking.behaviour or self.behaviours[0].name
+        for i, b in enumerate(self.behaviours):
+            if b.name == name:
+                return i
+        raise ConfigError(f"{self.source}: no behaviour {name!r} (known: "
+                          f"{', '.join(b.name for b in self.behaviours)})",
+                          hint="name one of the [[behaviour]] tables of the rig config")
+
     def as_dict(self) -> dict:
-        """JSON-ready resolved config (for the session metadata)."""
-        return _jsonable(dataclasses.asdict(self))
+        """JSON-ready resolved config (for the session metadata); behaviours under ``behaviour``."""
+        out = _jsonable(dataclasses.asdict(self))
+        out["behaviour"] = [{k: v for k, v in b.items() if k in ("name", "kind", *BEHAVIOUR_KEYS[b["kind"]])}
+                            for b in out.pop("behaviours")]
+        return out
 
 
-_SECTIONS = {f.name: f.type for f in dataclasses.fields(RigConfig) if f.name != "source"}
+_SECTIONS = {f.name: f.type for f in dataclasses.fields(RigConfig) if f.name not in ("source", "behaviours")}
 _CHECKS = {
     "display.refresh_hz": lambda v: 1 <= v <= 1000,
     "display.width_px": lambda v: 16 <= v <= 16384,
@@ -165,6 +240,31 @@ _CHECKS = {
     "realtime.switch_interval_us": lambda v: 50 <= v <= 100_000,
     "realtime.fifo_priority": lambda v: 0 <= v <= 99,
     "realtime.cpu": lambda v: v >= -1,
+    "tracking.url": lambda v: v == "" or "://" in v,
+    "tracking.units": lambda v: v in ("mm", "m"),
+    "tracking.quaternion": lambda v: v in ("wxyz", "xyzw"),
+    "tracking.min_rate_hz": lambda v: 1 <= v <= 10_000,
+    "tracking.max_rate_hz": lambda v: 1 <= v <= 10_000,
+    "tracking.connect_timeout_s": lambda v: 0.1 <= v <= 600,
+    "tracking.lost_after_ms": lambda v: 1 <= v <= 60_000,
+    "tracking.max_speed_mm_s": lambda v: 0 < v <= 100_000,
+    "tracking.jump_floor_mm": lambda v: 0 <= v <= 10_000,
+    "tracking.content_lead_us": lambda v: 500 <= v <= 1_000_000,
+    "tracking.render_ahead": lambda v: 1 <= v <= 8,
+    "tracking.prefetch_frames": lambda v: 1 <= v <= 1024,
+    "behaviour.name": lambda v: v.isidentifier(),
+    "behaviour.kind": lambda v: v in BEHAVIOUR_KEYS,
+    "behaviour.turn_gain_per_s": lambda v: 0 <= v <= 1000,
+    "behaviour.turn_integral_per_s2": lambda v: 0 <= v <= 10_000,
+    "behaviour.max_turn_deg_per_s": lambda v: 0 <= v <= 3600,
+    "behaviour.speed_scale": lambda v: 0 <= v <= 5,
+    "behaviour.distance_mm": lambda v: 0 <= v <= 100_000,
+    "behaviour.speed_gain_per_mm": lambda v: 0 <= v <= 10,
+    "behaviour.max_speed_scale": lambda v: 0 <= v <= 5,
+    "behaviour.threshold_mm": lambda v: 0 < v <= 100_000,
+    "behaviour.hysteresis_mm": lambda v: 0 <= v <= 100_000,
+    "behaviour.react": lambda v: v in ("freeze", "retreat"),
+    "behaviour.retreat_speed_scale": lambda v: 0 <= v <= 5,
 }
 
 
@@ -186,8 +286,9 @@ def from_dict(table: dict, base_dir: str | Path = ".", source: str = "<dict>") -
     """Validate a parsed TOML table; relative paths resolve against ``base_dir``."""
     base_dir = Path(base_dir)
     for name in table:
-        if name not in _SECTIONS:
-            raise ConfigError(f"{source}: unknown section [{name}] (known: {', '.join(_SECTIONS)})")
+        if name not in _SECTIONS and name != "behaviour":
+            raise ConfigError(f"{source}: unknown section [{name}] (known: {', '.join(_SECTIONS)}, "
+                              "[[behaviour]])")
     sections = {}
     for name, cls in _SECTIONS.items():
         raw = table.get(name, {})
@@ -196,7 +297,43 @@ def from_dict(table: dict, base_dir: str | Path = ".", source: str = "<dict>") -
         sections[name] = _section(name, globals()[cls] if isinstance(cls, str) else cls, raw,
                                   base_dir, source)
     _check_loop(sections["loop"], source)
-    return RigConfig(**sections, source=source)
+    behaviours = _behaviours(table.get("behaviour"), source)
+    _check_tracking(sections["tracking"], behaviours, source)
+    return RigConfig(**sections, behaviours=behaviours, source=source)
+
+
+def _behaviours(raw, source: str) -> tuple:
+    """The ``[[behaviour]]`` tables (none: :data:`DEFAULT_BEHAVIOURS`); each key checked for its kind."""
+    if raw is None:
+        return DEFAULT_BEHAVIOURS
+    if not isinstance(raw, list) or not raw or not all(isinstance(t, dict) for t in raw):
+        raise ConfigError(f"{source}: behaviour must be one or more [[behaviour]] tables")
+    out, names = [], set()
+    for i, t in enumerate(raw):
+        where = f"behaviour[{i}]"
+        for key in ("name", "kind"):
+            if key not in t:
+                raise ConfigError(f"{source}: {where} has no {key} (kinds: {', '.join(BEHAVIOUR_KEYS)})")
+        b = _section(where, BehaviourConfig, t, Path("."), source)
+        unused = sorted(set(t) - {"name", "kind", *BEHAVIOUR_KEYS[b.kind]})
+        if unused:
+            raise ConfigError(f"{source}: key {where}.{unused[0]} is not used by kind {b.kind!r} "
+                              f"(it uses: {', '.join(BEHAVIOUR_KEYS[b.kind])})")
+        if b.name in names:
+            raise ConfigError(f"{source}: {where}: a second behaviour called {b.name!r}")
+        names.add(b.name)
+        out.append(b)
+    return tuple(out)
+
+
+def _check_tracking(tracking: "TrackingConfig", behaviours: tuple, source: str) -> None:
+    """Keys of [tracking] that must agree with each other and with the behaviours."""
+    if tracking.min_rate_hz > tracking.max_rate_hz:
+        raise ConfigError(f"{source}: tracking.min_rate_hz ({tracking.min_rate_hz:g}) is above "
+                          f"tracking.max_rate_hz ({tracking.max_rate_hz:g})")
+    if tracking.behaviour and tracking.behaviour not in {b.name for b in behaviours}:
+        raise ConfigError(f"{source}: key tracking.behaviour names no behaviour ({tracking.behaviour!r}; "
+                          f"known: {', '.join(b.name for b in behaviours)})")
 
 
 def _check_loop(loop: "LoopConfig", source: str) -> None:
@@ -262,7 +399,7 @@ def _convert(key: str, field: dataclasses.Field, value: Any, base_dir: Path, sou
             out = value
     except TypeError as exc:
         raise ConfigError(f"{source}: key {key} must be {exc}, got {value!r}") from None
-    check = _CHECKS.get(key)
+    check = _CHECKS.get(re.sub(r"\[\d+\]", "", key))  # behaviour[2].kind -> behaviour.kind
     if check is not None and not check(out):
         raise ConfigError(f"{source}: key {key} has an invalid value {value!r}")
     return out

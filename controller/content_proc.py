@@ -17,13 +17,21 @@ commands, so a mode change takes effect at the next slot it computes, about
 ``lead`` slots ahead; it answers with that slot, which the loop logs (replay
 applies the change at the same slot).
 
-Commands (tuples): ``("start", generation, mode, seed, trial_path)``,
-``("anchor", t0_ns, rate_hz)``, ``("mode", request_id, mode, seed, trial_path)``,
+Commands (tuples): ``("start", generation, mode, seed, trial_path, behaviour)``,
+``("anchor", t0_ns, rate_hz)``, ``("mode", request_id, mode, seed, trial_path, behaviour)``,
 ``("stop",)``, ``("close",)``.
 Replies: ``("ready", info)``, ``("started", generation)``,
 ``("applied", request_id, slot, model_step)``, ``("refused", request_id, message,
 hint)`` (the mode change could not be made, e.g. its trial is unreadable now; the
 previous mode goes on), ``("error", message, hint)`` (the content stopped: a fault).
+
+Closed loop: the child also maps the tracker's sample buffer (a fourth
+inherited fd, :mod:`controller.tracking.proc`) and computes a closed-loop slot
+only ``tracking.content_lead_us`` before its deadline, reading the newest
+sample right before it; between slots it computes model frames ahead
+(``ContentEngine.prefetch``) when the next slot is not due within 1.5 model
+steps (always when none is queued), so the slot itself costs only the integration. After each slot it
+writes a second eventfd, on which the loop waits for a slot it needs now.
 
 The child runs at the real-time role ``content`` (:mod:`controller.realtime`)
 when the rig config asks for a real-time layout; its garbage collector is
@@ -44,6 +52,7 @@ import time
 from multiprocessing.connection import Connection
 
 from controller.content_ring import ContentRing, ring_nbytes
+from controller.records import Mode
 from vpigeon.errors import ModelError, VPigeonError
 
 _START_TIMEOUT_S = 60.0
@@ -62,21 +71,24 @@ class ContentProcess:
         Slots the child keeps computed ahead of the display schedule.
     realtime : dict or None
         ``{"priority": int, "cpus": list}`` for the child (None: ordinary scheduling).
+    tracker_fd : int
+        The tracker's sample-buffer memfd (closed loop), or -1.
     """
 
-    def __init__(self, cfg, capacity: int, lead: int, realtime: dict | None = None):
+    def __init__(self, cfg, capacity: int, lead: int, realtime: dict | None = None, tracker_fd: int = -1):
         self.capacity = int(capacity)
         self._memfd = os.memfd_create("vpigeon-content", os.MFD_CLOEXEC)
         os.ftruncate(self._memfd, ring_nbytes(self.capacity))
         self._map = mmap.mmap(self._memfd, ring_nbytes(self.capacity))
         self.ring = ContentRing(self._map, self.capacity)
         self._wake = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
+        self._published = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
         parent, child = socket.socketpair()
-        fds = (self._memfd, child.fileno(), self._wake)
+        fds = (self._memfd, child.fileno(), self._wake, self._published, tracker_fd)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "controller.content_proc", *map(str, fds), str(self.capacity),
              str(int(lead))],
-            pass_fds=fds, close_fds=True)
+            pass_fds=tuple(fd for fd in fds if fd >= 0), close_fds=True)
         child.close()
         self.conn = Connection(parent.detach())
         self.conn.send((cfg, realtime))
@@ -87,23 +99,23 @@ class ContentProcess:
         self.refused: list = []  # (request id, error, hint)
 
     # -- the seam the loop uses --------------------------------------------------
-    def start(self, mode: str, seed: int, trial) -> None:
+    def start(self, mode: str, seed: int, trial, behaviour: str | None = None) -> None:
         """New session from slot 0 (waits until the child has reset the ring)."""
         self._generation += 1
-        self._send(("start", self._generation, mode, int(seed), _trial_path(trial)))
+        self._send(("start", self._generation, mode, int(seed), _trial_path(trial), behaviour))
         self._expect("started", 10.0)
 
     def anchor(self, t0_ns: int, rate_hz: float) -> None:
         """The session's slot 0 is due at ``t0_ns``: from now on the child paces by the schedule."""
         self._send(("anchor", int(t0_ns), float(rate_hz)))
 
-    def set_mode(self, mode: str, seed: int, trial) -> int:
+    def set_mode(self, mode: str, seed: int, trial, behaviour: str | None = None) -> int:
         """Ask for a mode change at the next slot the child computes; returns a request id.
 
         The slot it applied at arrives later: :meth:`poll` -> ``applied``.
         """
         self._next_request += 1
-        self._send(("mode", self._next_request, mode, int(seed), _trial_path(trial)))
+        self._send(("mode", self._next_request, mode, int(seed), _trial_path(trial), behaviour))
         self.fill(0)
         return self._next_request
 
@@ -118,6 +130,19 @@ class ContentProcess:
             os.eventfd_write(self._wake, 1)
         except BlockingIOError:
             pass
+
+    def wait_slot(self, slot: int, until_ns: int) -> bool:
+        """Sleep until the child has written ``slot`` or ``until_ns`` (host monotonic); True when it has."""
+        while self.ring.produced <= slot:
+            timeout_s = (until_ns - time.monotonic_ns()) * 1e-9
+            if timeout_s <= 0:
+                return False
+            select.select([self._published], [], [], timeout_s)
+            try:
+                os.eventfd_read(self._published)
+            except BlockingIOError:
+                pass
+        return True
 
     def stop(self) -> None:
         self._send(("stop",))
@@ -135,7 +160,7 @@ class ContentProcess:
                 self.proc.kill()
                 self.proc.wait(2.0)
         self.conn.close()
-        for fd in (self._wake, self._memfd):
+        for fd in (self._wake, self._published, self._memfd):
             os.close(fd)
         self.ring = None
         try:
@@ -190,10 +215,14 @@ def _trial_path(trial) -> str | None:
 class _Worker:
     """Child side: the engine, the ring, the command socket."""
 
-    def __init__(self, conn: Connection, ring: ContentRing, wake_fd: int, lead: int):
+    def __init__(self, conn: Connection, ring: ContentRing, wake_fd: int, lead: int, published_fd: int,
+                 tracker_fd: int):
         self.conn, self.ring, self.wake_fd, self.lead = conn, ring, wake_fd, int(lead)
+        self.published_fd = published_fd
         self.schedule = None
         cfg, realtime = conn.recv()
+        self.closed_lead_ns = int(cfg.tracking.content_lead_us) * 1000
+        self.step_ewma_ns = 3_000_000.0  # a model step, for the prefetch rule
         from controller.clock import MonotonicClock
         from controller.parts import open_model
         from controller.session_factory import SessionFactory
@@ -201,7 +230,8 @@ class _Worker:
             from controller.realtime import apply_role
             apply_role("content", realtime.get("priority", 0), realtime.get("cpus"))
         self.clock = MonotonicClock()
-        self.factory = SessionFactory(cfg, open_model(cfg), None, with_log=False)
+        self.factory = SessionFactory(cfg, open_model(cfg), None, with_log=False,
+                                      track=self._track(cfg, tracker_fd))
         self.engine = None
         self.running = True
         gc.collect()
@@ -210,6 +240,15 @@ class _Worker:
         conn.send(("ready", {"fps": self.factory.model_fps, "order": self.factory.order,
                              "pid": os.getpid()}))
 
+    def _track(self, cfg, tracker_fd: int):
+        """The live tracking input over the tracker's buffer (None without a tracker)."""
+        if tracker_fd < 0:
+            return None
+        from controller.tracking.buffer import SampleBuffer, buffer_nbytes
+        from controller.tracking.live import LiveTrack
+        buffer = SampleBuffer(mmap.mmap(tracker_fd, buffer_nbytes()))
+        return LiveTrack(buffer, int(cfg.tracking.lost_after_ms * 1e6), self.clock)
+
     def _trial(self, path):
         from controller.trial import load_trial
         return None if path is None else load_trial(path)
@@ -217,22 +256,22 @@ class _Worker:
     def command(self, msg) -> None:
         kind = msg[0]
         if kind == "start":
-            _, generation, mode, seed, trial = msg
+            _, generation, mode, seed, trial, behaviour = msg
             self.engine, self.schedule = self.factory.engine(), None
-            self.engine.set_mode(mode, seed, self._trial(trial))
+            self.engine.set_mode(mode, seed, self._trial(trial), behaviour)
             self.ring.reset(generation)
             self.conn.send(("started", generation))
         elif kind == "anchor":
             from controller.schedule import FrameSchedule
             self.schedule = FrameSchedule(msg[1], msg[2])
         elif kind == "mode":
-            _, request, mode, seed, trial = msg
+            _, request, mode, seed, trial, behaviour = msg
             try:
                 loaded = self._trial(trial)
             except VPigeonError as exc:  # e.g. the trial changed or vanished since it was checked
                 self.conn.send(("refused", request, str(exc), exc.hint))
                 return
-            self.engine.set_mode(mode, seed, loaded)
+            self.engine.set_mode(mode, seed, loaded, behaviour)
             self.conn.send(("applied", request, self.ring.produced, self.engine.steps))
         elif kind == "stop":
             self.engine = None
@@ -246,15 +285,37 @@ class _Worker:
         room = ring.consumed + ring.capacity
         if self.schedule is None:
             return min(room, ring.consumed + self.lead)
-        due = self.schedule.slots_due_by(now_ns + self.lead * self.schedule.period_ns)
+        due = self.schedule.slots_due_by(now_ns + self._lead_ns())
         return min(room, max(due, self.lead))
+
+    def _lead_ns(self) -> int:
+        """How long before its deadline the next slot is computed (closed loop: just before it)."""
+        if self.engine is not None and self.engine.mode == Mode.CLOSEDLOOP:
+            return self.closed_lead_ns
+        return self.lead * self.schedule.period_ns
+
+    def _next_due_ns(self) -> int:
+        return self.schedule.deadline_ns(self.ring.produced) - self._lead_ns()
 
     def _timeout_s(self) -> float:
         """Until the next slot is wanted by the schedule (0.1 s at most)."""
         if self.engine is None or self.schedule is None:
             return 0.1
-        next_due = self.schedule.deadline_ns(self.ring.produced - self.lead)
-        return min(0.1, max(0.0, (next_due - self.clock.now_ns()) * 1e-9))
+        return min(0.1, max(0.0, (self._next_due_ns() - self.clock.now_ns()) * 1e-9))
+
+    def _prefetch(self) -> bool:
+        """Compute a closed-loop model frame ahead: always into an empty queue (the next slot would
+        need it anyway), else only if the next slot is not due within 1.5 model steps."""
+        engine = self.engine
+        if engine is None or self.schedule is None or engine.mode != Mode.CLOSEDLOOP:
+            return False
+        t0 = self.clock.now_ns()
+        if engine.queued and self._next_due_ns() - t0 < 1.5 * self.step_ewma_ns:
+            return False
+        if not engine.prefetch():
+            return False
+        self.step_ewma_ns += 0.1 * ((self.clock.now_ns() - t0) - self.step_ewma_ns)
+        return True
 
     def run(self) -> None:
         while self.running:
@@ -265,6 +326,9 @@ class _Worker:
                 self._guarded(self.engine.advance_to_slot, k)
                 if self.engine is not None:
                     self.ring.write(k, self.engine, self.clock.now_ns())
+                    os.eventfd_write(self.published_fd, 1)
+                continue
+            if self._prefetch():
                 continue
             select.select([self.conn.fileno(), self.wake_fd], [], [], self._timeout_s())
             try:
@@ -284,11 +348,11 @@ class _Worker:
 
 
 def main(argv: list[str]) -> int:
-    memfd, sock_fd, wake_fd, capacity, lead = (int(a) for a in argv)
+    memfd, sock_fd, wake_fd, published_fd, tracker_fd, capacity, lead = (int(a) for a in argv)
     buf = mmap.mmap(memfd, ring_nbytes(capacity))
     conn = Connection(sock_fd)
     try:
-        _Worker(conn, ContentRing(buf, capacity), wake_fd, lead).run()
+        _Worker(conn, ContentRing(buf, capacity), wake_fd, lead, published_fd, tracker_fd).run()
     except (EOFError, OSError, pickle.UnpicklingError):
         return 0  # the loop went away: nothing to do
     except VPigeonError as exc:

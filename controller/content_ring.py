@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from controller.records import TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS, Mode
+
 #: (name, dtype, per-slot shape) of the ring's arrays, in buffer order
 FIELDS = (("slot", np.int64, ()), ("model_frame", np.int64, ()), ("ready_ns", np.int64, ()),
           ("mode", np.int64, ()), ("pose", np.float32, (24,)), ("world_pos_mm", np.float32, (4, 3)),
-          ("world_rot", np.float32, (4, 3, 3)))
+          ("world_rot", np.float32, (4, 3, 3)), ("track_int", np.int64, (len(TRACK_INT_COLUMNS),)),
+          ("track_float", np.float64, (len(TRACK_FLOAT_COLUMNS),)))
 _HEADER = ("produced", "consumed", "generation", "reserved")
 
 
@@ -51,6 +54,9 @@ class ContentRing:
         The 24-dof representation frame (un-normalised, mm / rad).
     world_pos_mm : ndarray (capacity, 4, 3) float32
     world_rot : ndarray (capacity, 4, 3, 3) float32
+    track_int : ndarray (capacity, len(TRACK_INT_COLUMNS)) int64
+    track_float : ndarray (capacity, len(TRACK_FLOAT_COLUMNS)) float64
+        The slot's closed-loop tracking record (:mod:`controller.records`).
     """
 
     def __init__(self, buffer, capacity: int):
@@ -105,6 +111,8 @@ class ContentRing:
         self.pose[i] = engine.frame
         self.world_pos_mm[i] = engine.out_pos_mm
         self.world_rot[i] = engine.out_rot
+        self.track_int[i] = engine.track_int
+        self.track_float[i] = engine.track_float
         self.ready_ns[i] = ready_ns
         self.publish(k + 1)
 
@@ -136,19 +144,19 @@ class InlineContent:
         self.applied: list = []  # (request id, slot, model step) of mode changes applied
         self.refused: list = []  # (request id, error, hint): never here (inline changes apply or raise)
 
-    def start(self, mode: str, seed: int, trial) -> None:
+    def start(self, mode: str, seed: int, trial, behaviour: str | None = None) -> None:
         """New session: a fresh engine in ``mode`` from slot 0."""
         self.engine = self.engine_factory()
-        self.engine.set_mode(mode, seed, trial)
+        self.engine.set_mode(mode, seed, trial, behaviour)
         self._generation += 1
         self.ring.reset(self._generation)
 
-    def set_mode(self, mode: str, seed: int, trial) -> int:
+    def set_mode(self, mode: str, seed: int, trial, behaviour: str | None = None) -> int:
         """Apply a mode change at the next slot to compute; returns a request id.
 
         ``(request id, slot, model step)`` goes to :attr:`applied` at once.
         """
-        self.engine.set_mode(mode, seed, trial)
+        self.engine.set_mode(mode, seed, trial, behaviour)
         self._next_request += 1
         self.applied.append((self._next_request, self.ring.produced, self.engine.steps))
         return self._next_request
@@ -159,10 +167,22 @@ class InlineContent:
     def anchor(self, t0_ns: int, rate_hz: float) -> None:
         """Paced by the loop's :meth:`fill` calls instead of the schedule."""
 
+    def wait_slot(self, slot: int, until_ns: int) -> bool:
+        """Make ``slot`` (computing it here); True when it exists (else the clock is at ``until_ns``)."""
+        self.fill(slot)
+        if self.ring.produced > slot:
+            return True
+        self.clock.sleep_until_ns(until_ns)
+        return False
+
     def fill(self, next_slot: int) -> None:
-        """The loop needs ``next_slot`` next: compute up to ``lead`` slots past it (ring room allowing)."""
+        """The loop needs ``next_slot`` next: compute up to ``lead`` slots past it (ring room allowing).
+
+        A closed-loop slot is computed only from the slot the loop needs next on
+        (``lead`` 1 there), so it reads the newest tracking sample as late as it can.
+        """
         ring, engine = self.ring, self.engine
-        up_to = next_slot + self.lead
+        up_to = next_slot + (1 if engine.mode == Mode.CLOSEDLOOP else self.lead)
         while ring.produced < up_to and ring.has_room():
             k = ring.produced
             engine.advance_to_slot(k)

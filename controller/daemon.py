@@ -24,7 +24,8 @@ from controller.clock import MonotonicClock, VsyncClock
 from controller.config import RigConfig
 from controller.control import ControlServer
 from controller.loop import RigLoop
-from controller.parts import ModelShape, apply_calibration, open_content, open_device, open_target
+from controller.parts import (ModelShape, apply_calibration, live_track, open_content, open_device,
+                              open_target, open_tracker)
 from controller.realtime import enter_realtime, leave_realtime
 from controller.sdnotify import SdNotifier
 from controller.session_factory import SessionFactory
@@ -50,8 +51,8 @@ class Rig:
 def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_model=None) -> Rig:
     """Open the parts in the order of the real-time layout (``vpigeon run`` and ``vpigeon bench``).
 
-    The content process first (it starts before any GL context or device thread
-    exists), then the render target (llvmpipe starts its threads here), the
+    The tracker process (closed loop) and the content process first (they start
+    before any GL context or device thread exists), then the render target (llvmpipe starts its threads here), the
     calibration, the sync device. ``parts`` collects what was opened, in order,
     so the caller closes it even when a later part fails; ``wrap_model`` wraps
     an in-process model (benchmark probes).
@@ -61,7 +62,10 @@ def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_mode
     period_ns = int(1e9 / cfg.display.refresh_hz)
     clock = (VsyncClock(lead_ns=3 * period_ns // 4, spin_ns=spin_ns) if cfg.display.target == "window"
              else MonotonicClock(spin_ns))
-    model, content = open_content(cfg, clock)
+    tracker = open_tracker(cfg)  # before the content process, which maps its sample buffer
+    if tracker is not None:
+        parts.append(tracker)
+    model, content = open_content(cfg, clock, tracker)
     if content is not None:
         parts.append(content)
     if wrap_model is not None and not isinstance(model, ModelShape):  # the model is in this process
@@ -71,7 +75,8 @@ def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_mode
     calibration = apply_calibration(cfg, target)
     device = open_device(cfg)
     parts.append(device)
-    factory = SessionFactory(cfg, model, device, calibration, content=content)
+    factory = SessionFactory(cfg, model, device, calibration, content=content,
+                             track=live_track(cfg, tracker, clock), tracker=tracker)
     if content is not None and getattr(content, "engine_factory", True) is None:
         content.engine_factory = factory.engine  # inline content: engines built here
     loop = RigLoop(clock, target, device, factory, factory.resolve_mode, notifier)

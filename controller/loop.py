@@ -98,6 +98,7 @@ class SessionRun:
     engine: ContentEngine | None = None  # the serial loop's engine
     content: ContentSource | None = None  # the pipeline's content source
     render_ahead: int = 0
+    closedloop_render_ahead: int = 1  # frames rendered ahead of closed-loop slots (tracking.render_ahead)
     log: Any = None  # SessionLog or None
     stop_at: int | None = None  # first slot not to run (--seconds)
     k: int = 0
@@ -111,6 +112,7 @@ class SessionRun:
     after_drop: bool = False  # the next slot follows a drop batch: show it even if late
     mode: int = 0  # Mode code of the latest slot shown or dropped
     start_args: dict = dataclasses.field(default_factory=dict)
+    end_meta: dict = dataclasses.field(default_factory=dict)  # meta key -> callable, logged at the end
 
     def begin(self, now_ns: int) -> None:
         """Anchor the schedule: slot 0 at ``now_ns`` + ``lead_slots`` periods (once, never again)."""
@@ -225,18 +227,19 @@ class RigLoop:
         return PipelinedStepper(self, run)
 
     def _cmd_mode(self, args: dict):
-        mode, seed, trial = self.resolve_mode(args)
+        mode, seed, trial = self.resolve_mode(args)  # closedloop: its behaviour is checked too
         return self.stepper.set_mode(mode, seed, trial, args)
 
     def mode_applied(self, request_id: int, slot: int, model_step: int, mode: str, seed: int,
-                     trial_arg) -> None:
+                     trial_arg, behaviour: str | None = None) -> None:
         """Log a mode change at the slot it took effect and answer its command (stepper calls it)."""
         run = self.run_
-        run.event("mode", {"mode": mode, "seed": seed, "trial": trial_arg, "model_step": model_step},
-                  frame_id=slot)
+        run.event("mode", {"mode": mode, "seed": seed, "trial": trial_arg, "model_step": model_step,
+                           "behaviour": behaviour}, frame_id=slot)
         cmd = self._pending.pop(request_id, None)
         if cmd is not None and cmd.reply is not None:
-            cmd.reply({"ok": True, "state": self.state.value, "mode": mode, "frame": slot})
+            reply = {"ok": True, "state": self.state.value, "mode": mode, "frame": slot}
+            cmd.reply(reply if behaviour is None else {**reply, "behaviour": behaviour})
 
     def mode_refused(self, request_id: int, error: str, hint: str | None) -> None:
         """A mode change the content source could not make: answer its command; the mode goes on."""
@@ -288,6 +291,8 @@ class RigLoop:
             counters = getattr(self.device, "counters", None)
             if counters is not None:
                 run.log.set_meta("device_counters", counters())
+            for key, value in run.end_meta.items():
+                run.log.set_meta(key, value())
             run.log.close()
 
     # -- running -------------------------------------------------------------

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.config import RigConfig
-from vpigeon.errors import DeviceError
+from vpigeon.errors import CalibrationError, DeviceError
 
 logger = logging.getLogger(__name__)
 
@@ -33,7 +33,52 @@ class ModelShape:
     order: int
 
 
-def open_content(cfg: RigConfig, clock):
+def tracking_transform(cfg: RigConfig) -> dict:
+    """The mocap -> world transform of ``cfg`` (the calibration file's ``tracking`` section).
+
+    Returns ``{"rotation", "translation_mm", "calibrated"}``. Without a tracking
+    section a rig with a tracking URL is refused (:class:`vpigeon.errors.CalibrationError`)
+    unless ``tracking.allow_uncalibrated`` (then the mocap frame is taken as the world frame).
+    """
+    found = None
+    if cfg.calibration.file is not None:
+        from calibration.tracking import load_tracking
+        found = load_tracking(cfg.calibration.file)
+    if found is not None:
+        return {"rotation": found[0].tolist(), "translation_mm": found[1].tolist(), "calibrated": True}
+    if not cfg.tracking.allow_uncalibrated:
+        where = f"calibration file {cfg.calibration.file}" if cfg.calibration.file else "no calibration file"
+        raise CalibrationError(f"tracking.url is set but {where} has no tracking section (mocap frame -> "
+                               "world frame)", hint="run `vpigeon calibrate tracking --points FILE.csv`, or set "
+                               "tracking.allow_uncalibrated = true if the mocap frame is the world frame")
+    logger.warning("tracking: no calibration; the mocap frame is taken as the world frame "
+                   "(tracking.allow_uncalibrated)")
+    return {"rotation": np.eye(3).tolist(), "translation_mm": [0.0, 0.0, 0.0], "calibrated": False}
+
+
+def open_tracker(cfg: RigConfig):
+    """The tracker process of ``cfg.tracking`` (None without ``tracking.url``); raises TrackingError."""
+    t = cfg.tracking
+    if not t.url:
+        return None
+    from controller.tracking.proc import TrackerProcess
+    transform = tracking_transform(cfg)
+    settings = {"url": t.url, "units": t.units, "quaternion": t.quaternion, "max_speed_mm_s": t.max_speed_mm_s,
+                "jump_floor_mm": t.jump_floor_mm, "connect_timeout_s": t.connect_timeout_s,
+                "min_rate_hz": t.min_rate_hz, "max_rate_hz": t.max_rate_hz, **transform}
+    priority = cfg.realtime.fifo_priority
+    return TrackerProcess(settings, {"priority": priority} if priority else None)
+
+
+def live_track(cfg: RigConfig, tracker, clock):
+    """The content engine's tracking input over ``tracker``'s buffer in this process (None without one)."""
+    if tracker is None:
+        return None
+    from controller.tracking.live import LiveTrack
+    return LiveTrack(tracker.buffer, int(cfg.tracking.lost_after_ms * 1e6), clock)
+
+
+def open_content(cfg: RigConfig, clock, tracker=None):
     """The model side of the loop for ``cfg.loop``: ``(model, content)``.
 
     ``render_ahead = 0``: the runtime model in this process, no content source
@@ -52,7 +97,8 @@ def open_content(cfg: RigConfig, clock):
     from controller.content_proc import ContentProcess
     priority = cfg.realtime.fifo_priority
     content = ContentProcess(cfg, loop.content_ring, loop.content_ahead,
-                             {"priority": priority} if priority else None)
+                             {"priority": priority} if priority else None,
+                             tracker_fd=tracker.fd if tracker is not None else -1)
     return ModelShape(float(content.info["fps"]), int(content.info["order"])), content
 
 

@@ -4,7 +4,7 @@ Threads inherit their creator's policy, and llvmpipe starts its rasteriser
 threads when a GL context is created, so the layout is applied on purpose,
 by role, to every thread of the process (:func:`apply_layout`) after the parts
 are open and after each session starts (its log writer is a new thread), and
-the content process applies its own role (:func:`apply_role`). With
+the content and tracker processes apply their own roles (:func:`apply_role`). With
 ``realtime.fifo_priority = P`` > 0 the roles are, highest first:
 
 ============  ===========================  =========================================
@@ -12,6 +12,7 @@ role          threads                      SCHED_FIFO priority
 ============  ===========================  =========================================
 loop          the loop (main) thread       P
 render        llvmpipe's ``llvmpipe-N``    P - 5   (a GPU driver's threads: same rule)
+tracking      the tracker process          P - 8   (closed loop: short wake-ups per sample)
 content       the content process          P - 10
 sync          ``vpigeon-sync-*``           P - 20
 log           ``vpigeon-session-log``      P - 30 (at least 1)
@@ -53,6 +54,7 @@ class Role(enum.Enum):
 
     LOOP = 0
     RENDER = -5
+    TRACKING = -8  # the tracker process: brief wake-ups whose receive time is part of the latency
     CONTENT = -10
     SYNC = -20
     LOG = -30

@@ -25,6 +25,7 @@ class Mode(enum.IntEnum):
     PLAYBACK = 1
     HOLD = 2
     BLANK = 3
+    CLOSEDLOOP = 4  # generate, steered by a behaviour towards/away from the tracked live bird
 
     @property
     def label(self) -> str:
@@ -53,6 +54,31 @@ class DropReason(enum.IntEnum):
     MISSED = 1        # the loop reached the slot after its deadline + threshold (skip batch)
     NOT_RENDERED = 2  # its frame was not finished at the deadline (render ahead fell behind)
     NO_CONTENT = 3    # its pose was not computed at the deadline (content process behind)
+
+
+class TrackState(enum.IntEnum):
+    """What the closed loop had of the live bird for a slot (``track_int[:, TCOL_STATE]``)."""
+
+    NONE = 0       # the slot is not in closed-loop mode (no tracking record)
+    TRACKING = 1   # a fresh sample was used; the behaviour steered the bird
+    LOST = 2       # the newest sample was older than ``tracking.lost_after_ms``: open-loop generate
+    NO_SAMPLE = 3  # no sample received yet: open-loop generate
+
+
+#: int64 tracking columns of a closed-loop slot (``FrameRing.track_int``, ``ContentRing.track_int``):
+#: its :class:`TrackState`, the behaviour's index in the rig config, and the sample it used:
+#: the tracker's sequence number, its device time (capture, on the host clock), when the tracker
+#: received it and when the content read it (host monotonic ns; -1 without a sample)
+TRACK_INT_COLUMNS = ("track_state", "behaviour", "sample_seq", "sample_device_ns", "sample_receive_ns",
+                     "sample_read_ns")
+(TCOL_STATE, TCOL_BEHAVIOUR, TCOL_SEQ, TCOL_DEVICE, TCOL_RECEIVE, TCOL_READ) = range(len(TRACK_INT_COLUMNS))
+#: float64 tracking columns: the live bird's pose in the world (arena) frame, mm and unit
+#: quaternion (w, x, y, z), and the behaviour's output for the slot (heading change added, rad;
+#: the gait's speed scale; 1.0 while frozen)
+TRACK_FLOAT_COLUMNS = ("live_x_mm", "live_y_mm", "live_z_mm", "live_qw", "live_qx", "live_qy", "live_qz",
+                       "turn_rad", "speed_scale", "freeze")
+TCOL_POSE = slice(0, 7)
+TCOL_TURN, TCOL_SPEED, TCOL_FREEZE = 7, 8, 9
 
 
 #: int64 columns of ``FrameRing.times``, in order (all host monotonic ns except the ids).
@@ -91,6 +117,9 @@ class FrameRing:
         The 24-dof representation frame shown (un-normalised, mm / rad).
     world_pos_mm : ndarray (capacity, 4, 3) float32
     world_rot : ndarray (capacity, 4, 3, 3) float32
+    track_int : ndarray (capacity, len(TRACK_INT_COLUMNS)) int64
+    track_float : ndarray (capacity, len(TRACK_FLOAT_COLUMNS)) float64
+        The closed loop's tracking record (``TrackState.NONE`` outside closed-loop mode).
     written, read : int
         Records committed by the producer / taken by the consumer so far.
     """
@@ -102,6 +131,8 @@ class FrameRing:
         self.pose = np.zeros((capacity, 24), dtype=np.float32)
         self.world_pos_mm = np.zeros((capacity, 4, 3), dtype=np.float32)
         self.world_rot = np.zeros((capacity, 4, 3, 3), dtype=np.float32)
+        self.track_int = np.zeros((capacity, len(TRACK_INT_COLUMNS)), dtype=np.int64)
+        self.track_float = np.zeros((capacity, len(TRACK_FLOAT_COLUMNS)), dtype=np.float64)
         self.written = 0
         self.read = 0
         self.overruns = 0
@@ -121,7 +152,8 @@ class FrameRing:
         -------
         dict or None
             ``times (n, len(TIME_COLUMNS))``, ``flags (n, len(FLAG_COLUMNS))``, ``pose (n, 24)``,
-            ``world_pos_mm (n, 4, 3)``, ``world_rot (n, 4, 3, 3)``; None when empty.
+            ``world_pos_mm (n, 4, 3)``, ``world_rot (n, 4, 3, 3)``, ``track_int (n, 6)``,
+            ``track_float (n, 10)``; None when empty.
         """
         end = self.written
         start = self.read
@@ -132,6 +164,7 @@ class FrameRing:
             return None
         idx = np.arange(start, end) % self.capacity
         batch = {"times": self.times[idx], "flags": self.flags[idx], "pose": self.pose[idx],
-                 "world_pos_mm": self.world_pos_mm[idx], "world_rot": self.world_rot[idx]}
+                 "world_pos_mm": self.world_pos_mm[idx], "world_rot": self.world_rot[idx],
+                 "track_int": self.track_int[idx], "track_float": self.track_float[idx]}
         self.read = end
         return batch

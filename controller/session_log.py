@@ -14,7 +14,11 @@ never left corrupt; at most the last flush interval (<= 0.5 s) is lost.
 Tables: ``meta(key, value JSON)``, ``frames`` (one row per display slot,
 columns :data:`FRAME_COLUMNS`), ``events(id, host_ns, frame_id, kind, detail
 JSON)``. Poses are little-endian float32 BLOBs: ``pose`` (24,),
-``world_pos_mm`` (4, 3), ``world_rot`` (4, 3, 3).
+``world_pos_mm`` (4, 3), ``world_rot`` (4, 3, 3). ``tracking`` has one row per
+closed-loop slot (frame_id and :data:`TRACKING_COLUMNS`: the sample it used,
+the live bird's pose as REAL, i.e. float64, exact for replay, and the
+behaviour's output); the writer adds a ``tracking_lost`` event where the
+loop fell back to the open-loop gait and ``tracking_resumed`` where it came back.
 """
 
 from __future__ import annotations
@@ -27,9 +31,12 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 
 from controller.realtime import Role, step_down
-from controller.records import COL_PRESENTED, FLAG_COLUMNS, TIME_COLUMNS, FrameRing
+from controller.records import (COL_FRAME, COL_PRESENTED, FLAG_COLUMNS, TCOL_READ, TCOL_STATE,
+                                TIME_COLUMNS, TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS, FrameRing, TrackState)
 from vpigeon.errors import SessionError
 
 logger = logging.getLogger(__name__)
@@ -37,6 +44,7 @@ logger = logging.getLogger(__name__)
 SYNC_COLUMNS = ("device_pulse_us", "device_pulse_host_ns", "photodiode_us", "photodiode_host_ns")
 POSE_COLUMNS = ("pose", "world_pos_mm", "world_rot")
 FRAME_COLUMNS = TIME_COLUMNS + FLAG_COLUMNS + SYNC_COLUMNS + POSE_COLUMNS
+TRACKING_COLUMNS = TRACK_INT_COLUMNS + TRACK_FLOAT_COLUMNS
 _SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS frames (
@@ -44,12 +52,18 @@ CREATE TABLE IF NOT EXISTS frames (
   {", ".join(f"{c} INTEGER" for c in TIME_COLUMNS[1:] + FLAG_COLUMNS + SYNC_COLUMNS)},
   pose BLOB, world_pos_mm BLOB, world_rot BLOB);
 CREATE INDEX IF NOT EXISTS frames_presented ON frames (presented_ns);
+CREATE TABLE IF NOT EXISTS tracking (
+  frame_id INTEGER PRIMARY KEY,
+  {", ".join(f"{c} INTEGER" for c in TRACK_INT_COLUMNS)},
+  {", ".join(f"{c} REAL" for c in TRACK_FLOAT_COLUMNS)});
 CREATE TABLE IF NOT EXISTS events (
   id INTEGER PRIMARY KEY AUTOINCREMENT, host_ns INTEGER, frame_id INTEGER,
   kind TEXT NOT NULL, detail TEXT);
 """
 _INSERT = (f"INSERT OR REPLACE INTO frames ({', '.join(TIME_COLUMNS + FLAG_COLUMNS + POSE_COLUMNS)}) "
            f"VALUES ({', '.join('?' * (len(TIME_COLUMNS) + len(FLAG_COLUMNS) + len(POSE_COLUMNS)))})")
+_INSERT_TRACKING = (f"INSERT OR REPLACE INTO tracking (frame_id, {', '.join(TRACKING_COLUMNS)}) "
+                    f"VALUES ({', '.join('?' * (1 + len(TRACKING_COLUMNS)))})")
 _JOIN_ACK = "UPDATE frames SET device_pulse_us = ?, device_pulse_host_ns = ? WHERE frame_id = ?"
 _JOIN_PD = ("UPDATE frames SET photodiode_us = ?, photodiode_host_ns = ? WHERE frame_id = ("
             "SELECT frame_id FROM frames WHERE presented_ns >= 0 AND presented_ns <= ? "
@@ -111,6 +125,7 @@ class SessionLog:
         self._pending_acks: list = []
         self._pending_pd: list = []
         self._last_presented_ns = -1
+        self._track_state = TrackState.NONE
         self.frames_written = 0
         self.unjoined_acks = 0
         self.unjoined_photodiode = 0
@@ -168,6 +183,7 @@ class SessionLog:
         """Write what is queued now in one transaction; returns the frame rows written."""
         batch = self.ring.take()
         rows = _frame_rows(batch) if batch is not None else []
+        tracking = self._tracking_rows(batch) if batch is not None else []
         if batch is not None:
             self._last_presented_ns = max(self._last_presented_ns, int(batch["times"][:, COL_PRESENTED].max()))
         events, metas = [], []
@@ -178,6 +194,8 @@ class SessionLog:
         with self._db:
             if rows:
                 self._db.executemany(_INSERT, rows)
+            if tracking:
+                self._db.executemany(_INSERT_TRACKING, tracking)
             if events:
                 self._db.executemany("INSERT INTO events (host_ns, frame_id, kind, detail) "
                                      "VALUES (?, ?, ?, ?)", events)
@@ -186,6 +204,26 @@ class SessionLog:
             self._join_sync()
         self.frames_written += len(rows)
         return len(rows)
+
+    def _tracking_rows(self, batch: dict) -> list[tuple]:
+        """Rows of the closed-loop slots of ``batch``; queues an event at each fallback and return."""
+        ti, tf = batch["track_int"], batch["track_float"]
+        frame_ids = batch["times"][:, COL_FRAME]
+        out = []
+        for i in np.flatnonzero(ti[:, TCOL_STATE] != TrackState.NONE).tolist() if len(ti) else []:
+            out.append((int(frame_ids[i]), *ti[i].tolist(), *tf[i].tolist()))
+        for i, state in enumerate(ti[:, TCOL_STATE].tolist()):
+            before, self._track_state = self._track_state, state
+            lost = state in (TrackState.LOST, TrackState.NO_SAMPLE)
+            if lost and before in (TrackState.NONE, TrackState.TRACKING):
+                kind = "tracking_lost"
+            elif state == TrackState.TRACKING and before in (TrackState.LOST, TrackState.NO_SAMPLE):
+                kind = "tracking_resumed"
+            else:
+                continue
+            self.event(kind, int(frame_ids[i]), {"state": TrackState(state).name.lower()},
+                       host_ns=int(ti[i, TCOL_READ]))
+        return out
 
     def _collect_sync(self) -> None:
         src = self.sync_source

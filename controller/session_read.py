@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.session_log import FRAME_COLUMNS, POSE_COLUMNS, connect
+from controller.records import TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS, TrackState
+from controller.session_log import FRAME_COLUMNS, POSE_COLUMNS, TRACKING_COLUMNS, connect
 
 _POSE_SHAPES = {"pose": (24,), "world_pos_mm": (4, 3), "world_rot": (4, 3, 3)}
 
@@ -57,6 +58,54 @@ def read_frames(path) -> dict[str, np.ndarray]:
         out[name] = (np.frombuffer(b"".join(r[j] for r in rows), dtype="<f4").reshape(-1, *shape)
                      if rows else np.zeros((0, *shape), np.float32))
     return out
+
+
+def read_tracking(path) -> dict[str, np.ndarray]:
+    """The closed-loop slots' tracking records (empty for a session without any).
+
+    Returns
+    -------
+    dict
+        ``frame_id (n,)`` int64, each of :data:`controller.records.TRACK_INT_COLUMNS` ``(n,)``
+        int64 and of ``TRACK_FLOAT_COLUMNS`` ``(n,)`` float64; ``track_int (n, 6)`` and
+        ``track_float (n, 10)`` (the same, as the record arrays).
+    """
+    db = connect(path)
+    try:
+        has = db.execute("SELECT name FROM sqlite_master WHERE type='table' AND name='tracking'").fetchone()
+        rows = (db.execute(f"SELECT frame_id, {', '.join(TRACKING_COLUMNS)} FROM tracking ORDER BY frame_id")
+                .fetchall() if has else [])
+    finally:
+        db.close()
+    n_int = len(TRACK_INT_COLUMNS)
+    ints = np.array([r[:1 + n_int] for r in rows], dtype=np.int64).reshape(-1, 1 + n_int)
+    floats = np.array([r[1 + n_int:] for r in rows], dtype=np.float64).reshape(-1, len(TRACK_FLOAT_COLUMNS))
+    out = {"frame_id": ints[:, 0], "track_int": ints[:, 1:], "track_float": floats}
+    out.update({c: ints[:, 1 + j] for j, c in enumerate(TRACK_INT_COLUMNS)})
+    out.update({c: floats[:, j] for j, c in enumerate(TRACK_FLOAT_COLUMNS)})
+    return out
+
+
+def closed_loop_summary(frames: dict, track: dict, meta: dict) -> dict:
+    """Latency and state of the closed-loop slots: sample device time / receive time -> present.
+
+    Only slots presented while tracking count for the latencies (their sample steered the bird).
+    """
+    if len(track["frame_id"]) == 0:
+        return {"frames": 0}
+    ids = frames["frame_id"]
+    at = np.clip(np.searchsorted(ids, track["frame_id"]), 0, max(len(ids) - 1, 0))
+    presented = np.where((len(ids) > 0) & (ids[at] == track["frame_id"]), frames["presented_ns"][at], -1) \
+        if len(ids) else np.full(len(track["frame_id"]), -1)
+    used = (track["track_state"] == TrackState.TRACKING) & (presented >= 0)
+    p = presented[used]
+    return {"frames": int(len(track["frame_id"])),
+            "states": _counts(track["track_state"], TrackState),
+            "device_to_present": _stats_us(p - track["sample_device_ns"][used]),
+            "receive_to_present": _stats_us(p - track["sample_receive_ns"][used]),
+            "read_to_present": _stats_us(p - track["sample_read_ns"][used]),
+            "sample_age_at_read": _stats_us((track["sample_read_ns"] - track["sample_receive_ns"])[used]),
+            "tracker": meta.get("tracking_counters", {})}
 
 
 def _stats_us(values_ns: np.ndarray) -> dict:
@@ -158,6 +207,7 @@ def summarize(path) -> dict:
                  "photodiode_seen": int(seen.sum()), "missing_photodiode": int((~seen).sum()),
                  "present_to_photodiode": _stats_us((s["photodiode_host_ns"] - s["presented_ns"])[seen])},
         "events": {k: sum(1 for e in events if e["kind"] == k) for k in sorted({e["kind"] for e in events})},
+        "closed_loop": closed_loop_summary(f, read_tracking(path), meta),
     }
 
 

@@ -23,6 +23,13 @@ slots ahead into the target's ring of K + 1 framebuffers
 
 Mode changes are sent to the content source, which applies them at the next
 slot it computes and reports that slot; the loop logs the change there.
+
+Closed loop (docs/rig.md, "Closed loop"): a closed-loop slot's content is
+computed just before its deadline (``tracking.content_lead_us``) and only
+``tracking.render_ahead`` frames ahead, so in step 2 the loop waits (without
+spinning) for slot k's content when it is not there yet and renders it as
+soon as it comes; it gives up 1 ms before the deadline's spin (the slot is
+then a logged drop).
 """
 
 from __future__ import annotations
@@ -63,6 +70,7 @@ class PipelinedStepper:
         self.content: ContentSource = run.content
         self.target: RingRenderTarget = loop.target
         self.K = int(run.render_ahead)
+        self.K_closed = min(self.K, int(run.closedloop_render_ahead)) or self.K
         self.n_fbo = self.K + 1
         self.on_present = getattr(loop.device, "on_present", None)
         self.spin_ns = int(getattr(loop.clock, "spin_ns", 0))
@@ -77,10 +85,11 @@ class PipelinedStepper:
 
     # -- session ------------------------------------------------------------------------
     def prime(self) -> None:
-        """Wait for the first K + 1 slots' content, render them, wait for the first frame."""
+        """Wait for the first K + 1 slots' content (closed loop: the first), render them, wait for the first frame."""
         loop, ring = self.loop, self.content.ring
         self.loop.target.start_ring(self.n_fbo)
-        need = self.n_fbo if self.run.stop_at is None else min(self.n_fbo, self.run.stop_at)
+        need = 1 if self.run.mode == Mode.CLOSEDLOOP else self.n_fbo  # closed loop: computed late
+        need = need if self.run.stop_at is None else min(need, self.run.stop_at)
         deadline = loop.clock.now_ns() + _PRIME_TIMEOUT_NS
         while ring.produced < need:
             self.content.fill(0)
@@ -106,8 +115,9 @@ class PipelinedStepper:
 
     def set_mode(self, mode: str, seed: int, trial, args: dict):
         from controller.loop import Pending
-        request = self.content.set_mode(mode, seed, trial)
-        self.modes[request] = (mode, seed, args.get("trial"))
+        behaviour = args.get("behaviour")
+        request = self.content.set_mode(mode, seed, trial, behaviour)
+        self.modes[request] = (mode, seed, args.get("trial"), behaviour)
         return Pending(request)  # answered by mode_applied() once the slot is known
 
     # -- one slot ---------------------------------------------------------------------------
@@ -124,6 +134,10 @@ class PipelinedStepper:
         if follows_batch:  # the slot after a drop batch is shown even if late (no cascade)
             self._render_ahead(k, 2**62, last=k)
         self._render_ahead(k, deadline - guard)
+        if self.fbo_slot[k % self.n_fbo] != k:  # slot k itself is not drawn (closed loop: content comes late)
+            latest = deadline - self.spin_ns - _MIN_GUARD_NS  # not drawing it is a certain drop
+            if self._await_content(k, latest):
+                self._render_ahead(k, latest, last=k)
         clock.sleep_until_ns(deadline)
         started = clock.now_ns()
         if 0 <= run.stall_at <= k:
@@ -140,6 +154,14 @@ class PipelinedStepper:
         self.content.fill(k + 1)
         if loop.notifier is not None:
             loop.notifier.watchdog(last)
+
+    def _await_content(self, k: int, until_ns: int) -> bool:
+        """Wait (no spinning) until slot k's content exists or ``until_ns``; True when it came."""
+        content, clock = self.content, self.loop.clock
+        while content.ring.produced <= k:
+            if clock.now_ns() >= until_ns or not content.wait_slot(k, until_ns):
+                return content.ring.produced > k
+        return True
 
     def _readiness(self, k: int, wait_ns: int) -> int:
         """Why slot k cannot be presented now (``NONE``: it can); waits up to ``wait_ns`` for its frame."""
@@ -207,9 +229,9 @@ class PipelinedStepper:
         last = last if self.run.stop_at is None else min(last, self.run.stop_at - 1)
         while j <= last and j < ring.produced:
             t0 = clock.now_ns()
-            if t0 >= until_ns:
-                break
             i, f = j % ring.capacity, j % self.n_fbo
+            if t0 >= until_ns or (ring.mode[i] == Mode.CLOSEDLOOP and j > k + self.K_closed):
+                break
             target.render_slot(j, ring.world_pos_mm[i], ring.world_rot[i], ring.mode[i] == Mode.BLANK)
             self.fbo_slot[f], self.fbo_start_ns[f], self.fbo_done_ns[f] = j, t0, NO_TIME
             self.submit_ewma_ns += 0.1 * ((clock.now_ns() - t0) - self.submit_ewma_ns)
@@ -249,6 +271,8 @@ class PipelinedStepper:
         run.ring.pose[r] = ring.pose[i]
         run.ring.world_pos_mm[r] = ring.world_pos_mm[i]
         run.ring.world_rot[r] = ring.world_rot[i]
+        run.ring.track_int[r] = ring.track_int[i]
+        run.ring.track_float[r] = ring.track_float[i]
         run.ring.commit()
         run.mode = int(ring.mode[i])
 
@@ -265,8 +289,8 @@ class PipelinedStepper:
         applied, refused = self.content.applied, self.content.refused
         while applied:
             request, slot, model_step = applied.pop(0)
-            mode, seed, trial_arg = self.modes.pop(request)
-            self.loop.mode_applied(request, slot, model_step, mode, seed, trial_arg)
+            mode, seed, trial_arg, behaviour = self.modes.pop(request)
+            self.loop.mode_applied(request, slot, model_step, mode, seed, trial_arg, behaviour)
         while refused:
             request, error, hint = refused.pop(0)
             self.modes.pop(request, None)

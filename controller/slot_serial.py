@@ -50,9 +50,10 @@ class SerialStepper:
     def set_mode(self, mode: str, seed: int, trial, args: dict) -> dict:
         """Switch at the next slot to run; logged at that slot."""
         run = self.run
-        self.engine.set_mode(mode, seed, trial)
+        behaviour = args.get("behaviour")
+        self.engine.set_mode(mode, seed, trial, behaviour)
         run.event("mode", {"mode": mode, "seed": seed, "trial": args.get("trial"),
-                           "model_step": self.engine.steps})
+                           "model_step": self.engine.steps, "behaviour": behaviour})
         return {"mode": mode, "frame": run.k}
 
     def step(self) -> None:
@@ -148,3 +149,5 @@ def fill_content(ring: FrameRing, i: int, engine, reason: int, patch: bool, puls
     ring.pose[i] = engine.frame
     ring.world_pos_mm[i] = engine.out_pos_mm
     ring.world_rot[i] = engine.out_rot
+    ring.track_int[i] = engine.track_int
+    ring.track_float[i] = engine.track_float

@@ -72,3 +72,9 @@ class SessionError(VPigeonError):
     """A session log is missing, corrupt, or does not replay."""
 
     default_hint = "check the session path; `vpigeon session summary` lists what it holds"
+
+
+class TrackingError(VPigeonError):
+    """The motion-capture tracking input cannot be opened or delivers unusable data (names the URL)."""
+
+    default_hint = "check tracking.url in the rig config and that the mocap stream is running"
