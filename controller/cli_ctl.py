@@ -3,6 +3,7 @@
     vpigeon ctl [--socket PATH | --config rig.toml] status
     vpigeon ctl start [--mode generate] [--seed 7] [--trial FILE]
     vpigeon ctl mode playback --trial FILE      (or: mode generate --seed 3, mode hold, mode blank)
+    vpigeon ctl mode closedloop --behaviour approach   (a [[behaviour]] of the rig config)
     vpigeon ctl stall --ms 200 [--frame N]      (inject a stall: tests, watchdog checks)
     vpigeon ctl stop | shutdown
 
@@ -17,6 +18,7 @@ from pathlib import Path
 
 from controller import config
 from controller.control import request
+from controller.records import MODE_LABELS
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -28,11 +30,12 @@ def _parser() -> argparse.ArgumentParser:
     for name in ("start", "mode"):
         s = sub.add_parser(name)
         if name == "mode":
-            s.add_argument("mode", choices=("generate", "playback", "hold", "blank"))
+            s.add_argument("mode", choices=MODE_LABELS)
         else:
-            s.add_argument("--mode", choices=("generate", "playback", "hold", "blank"))
+            s.add_argument("--mode", choices=MODE_LABELS)
         s.add_argument("--seed", type=int)
         s.add_argument("--trial", help="playback trial (.npz container)")
+        s.add_argument("--behaviour", help="closedloop: the behaviour's name (default: tracking.behaviour)")
     s = sub.add_parser("stall")
     s.add_argument("--ms", type=float, default=100.0)
     s.add_argument("--frame", type=int)

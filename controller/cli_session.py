@@ -1,4 +1,10 @@
-"""``vpigeon session summary SESSION [--json]``, ``vpigeon session export SESSION --csv|--npz [--out F]``."""
+"""``vpigeon session summary SESSION [--json]``, ``vpigeon session export SESSION --csv|--npz [--out F]``.
+
+Exports carry the live bird's track of closed-loop slots: the ``tracking``
+table's columns (:data:`controller.session_log.TRACKING_COLUMNS`), aligned to the
+frames (NPZ: ``track_<column>`` arrays, -1 / NaN where a frame has none; CSV: the
+same columns, empty where a frame has none).
+"""
 
 from __future__ import annotations
 
@@ -10,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from controller.kinematics import SEGMENTS
-from controller.records import MODE_NAMES
-from controller.session_read import read_frames, read_meta, summarize, verdict_line
+from controller.records import MODE_NAMES, TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS
+from controller.session_read import read_frames, read_meta, read_tracking, summarize, verdict_line
 
 
 def _fmt_stats(name: str, st: dict) -> str:
@@ -49,31 +55,64 @@ def format_summary(s: dict) -> str:
               "  pulses: " + (", ".join(f"{k} {v}" for k, v in y.get("pulse_status", {}).items())
                               or "no status reported"),
               "  events: " + ", ".join(f"{k} {v}" for k, v in s["events"].items()),
+              *_closed_loop_lines(s.get("closed_loop", {})),
               "  verdict: " + verdict_line(s)]
     return "\n".join(lines)
 
 
+def track_by_frame(frames: dict, track: dict) -> dict[str, np.ndarray]:
+    """The tracking columns aligned to ``frames`` (``track_<column>``: int -1, float NaN where none)."""
+    n = len(frames["frame_id"])
+    row = np.searchsorted(frames["frame_id"], track["frame_id"])
+    keep = (row < n) & (frames["frame_id"][np.minimum(row, max(n - 1, 0))] == track["frame_id"]) if n else row < 0
+    out = {}
+    for c in TRACK_INT_COLUMNS + TRACK_FLOAT_COLUMNS:
+        column = np.full(n, -1, np.int64) if c in TRACK_INT_COLUMNS else np.full(n, np.nan)
+        column[row[keep]] = track[c][keep]
+        out[f"track_{c}"] = column
+    return out
+
+
+def _closed_loop_lines(c: dict) -> list[str]:
+    if not c.get("frames"):
+        return []
+    states = ", ".join(f"{k} {v}" for k, v in c["states"].items())
+    t = c.get("tracker", {})
+    rejected = ", ".join(f"{k[9:]} {v}" for k, v in t.items() if k.startswith("rejected_") and v) or "none"
+    return [f"  closed loop: {c['frames']} frames ({states}); tracker received {t.get('received', '?')}, "
+            f"accepted {t.get('accepted', '?')}, rejected: {rejected}",
+            _fmt_stats("sample device -> present", c["device_to_present"]),
+            _fmt_stats("sample receive -> present", c["receive_to_present"]),
+            _fmt_stats("sample read -> present", c["read_to_present"])]
+
+
 def export_npz(session: Path, out: Path) -> Path:
     frames = read_frames(session)
-    np.savez_compressed(out, meta=json.dumps(read_meta(session)), **frames)
+    track = track_by_frame(frames, read_tracking(session))
+    np.savez_compressed(out, meta=json.dumps(read_meta(session)), **frames, **track)
     return out
 
 
 def export_csv(session: Path, out: Path) -> Path:
     f = read_frames(session)
+    track = track_by_frame(f, read_tracking(session))
     scalar = [k for k in f if f[k].ndim == 1]
     header = scalar + [f"pose_{i}" for i in range(24)]
     header += [f"{seg}_{a}_mm" for seg in SEGMENTS for a in "xyz"]
     header += [f"{seg}_R{i}{j}" for seg in SEGMENTS for i in range(3) for j in range(3)]
+    header += list(TRACK_INT_COLUMNS + TRACK_FLOAT_COLUMNS)
     with open(out, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
         for t in range(len(f["frame_id"])):
             row = [int(f[k][t]) for k in scalar]
             row[scalar.index("mode")] = MODE_NAMES.get(row[scalar.index("mode")], "?")
+            has_track = track["track_track_state"][t] >= 0
             w.writerow(row + [repr(float(v)) for v in f["pose"][t]]
                        + [repr(float(v)) for v in f["world_pos_mm"][t].ravel()]
-                       + [repr(float(v)) for v in f["world_rot"][t].ravel()])
+                       + [repr(float(v)) for v in f["world_rot"][t].ravel()]
+                       + [(int(track[f"track_{c}"][t]) if has_track else "") for c in TRACK_INT_COLUMNS]
+                       + [(repr(float(track[f"track_{c}"][t])) if has_track else "") for c in TRACK_FLOAT_COLUMNS])
     return out
 
 

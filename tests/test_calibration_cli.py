@@ -43,6 +43,13 @@ def rig(tmp_path):
     return path
 
 
+def _screen_points(cal_file):
+    from calibration.geometry import DisplayGeometry
+    from calibration.tracking import screen_points_mm
+    geometry = DisplayGeometry.from_dict(json.loads(cal_file.read_text())["geometry"])
+    return {k: v.tolist() for k, v in screen_points_mm(geometry).items()}
+
+
 def run(capsys, *argv):
     code = cli.main(["calibrate", *map(str, argv)])
     out = capsys.readouterr()
@@ -66,8 +73,15 @@ def test_all_steps_fill_one_file_that_the_rig_can_load(rig, capsys):
     code, out, err = run(capsys, "clock", "--config", rig, "--seconds", 0.5)
     assert code == 0, err
     assert "offset (device - host)" in out
+    points = rig.parent / "points.csv"  # a marker on three screen corners and the centre; mocap = world + 10 mm
+    points.write_text("screen_point,mocap_x,mocap_y,mocap_z\n" + "".join(
+        f"{name},{x + 10},{y},{z}\n" for name, (x, y, z) in _screen_points(cal_file).items() if name != "top-left"))
+    code, out, err = run(capsys, "tracking", "--config", rig, "--points", points)
+    assert code == 0, err
+    assert "residual rms 0.00 mm" in out
     code, out, err = run(capsys, "show", "--config", rig)
     assert code == 0 and "LAB-MONITOR-3" in out and "not measured" not in out
+    assert "mocap -> world transform from 4 points" in out
     cal = load_for_display(cal_file, "LAB-MONITOR-3", (320, 180), require=("geometry", "gamma", "latency"))
     assert cal.display_latency_ms == pytest.approx(15.0, abs=0.5)
     doc = json.loads(cal_file.read_text())

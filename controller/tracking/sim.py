@@ -3,7 +3,9 @@
 =====================================================  =====================================
 URL                                                    the live bird
 =====================================================  =====================================
-``sim://circle?radius_mm=300&period_s=8``              walks a circle (counter-clockwise)
+``sim://circle?radius_mm=300&period_s=8``              walks a circle (counter-clockwise;
+                                                       ``center_mm=x,y``, ``phase_deg``: where
+                                                       it starts on it, 0 = +x of the centre)
 ``sim://still?x_mm=400&y_mm=0&heading_deg=180``        stands still
 ``sim:///data/trial.npz?segment=body``                 replays a mocap container (``.npz``,
                                                        its ``world_pos_mm``/``world_rot``; BVH
@@ -107,7 +109,8 @@ class SimSource:
         kind = parts.netloc
         if kind == "circle":
             return _Circle(self._number("radius_mm", 300.0), self._number("period_s", 8.0),
-                           self._vector("center_mm", 2, (0.0, 0.0)), self._number("height_mm", 100.0))
+                           self._vector("center_mm", 2, (0.0, 0.0)), self._number("height_mm", 100.0),
+                           math.radians(self._number("phase_deg", 0.0)))
         if kind == "still":
             return _Still(self._number("x_mm", 400.0), self._number("y_mm", 0.0),
                           math.radians(self._number("heading_deg", 180.0)), self._number("height_mm", 100.0))
@@ -194,11 +197,12 @@ class SimSource:
 
 
 class _Circle:
-    def __init__(self, radius_mm, period_s, center_mm, height_mm):
+    def __init__(self, radius_mm, period_s, center_mm, height_mm, phase_rad=0.0):
         self.r, self.period, self.c, self.z = radius_mm, max(period_s, 1e-3), center_mm, height_mm
+        self.phase = phase_rad
 
     def pose(self, t_s: float):
-        a = 2 * math.pi * t_s / self.period
+        a = 2 * math.pi * t_s / self.period + self.phase
         pos = np.array([self.c[0] + self.r * math.cos(a), self.c[1] + self.r * math.sin(a), self.z])
         h = a + math.pi / 2  # walking along the tangent, counter-clockwise
         return pos, np.array([math.cos(h / 2), 0.0, 0.0, math.sin(h / 2)])
