@@ -9,6 +9,11 @@ Runs, one after the other in this process, for the same resolution, mode and dev
   serial loop (the baseline: ``ratios.ours`` is ours / serial);
 - ``naive``: :mod:`benchmarks.naive_loop`, for ``--naive-seconds`` (default 0: not run).
 
+``--mode closedloop`` runs ``closedloop`` (the rig steered by a tracked live
+bird, ``--tracker sim|lsl`` at ``--tracker-hz``) and ``open`` (generate, the same
+tracker running) instead; :mod:`benchmarks.tracking` adds the sample ->
+present latencies and issue 17's target.
+
 ``--fifo on`` runs both with the real-time layout (:mod:`controller.realtime`;
 only where the OS permits SCHED_FIFO: the JSON says); ``--load N`` runs N
 CPU-burning processes (ordinary priority) beside every variant. Output: a
@@ -20,6 +25,7 @@ time series, the period marked).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -35,6 +41,7 @@ from benchmarks.load import CpuBurners, fifo_permitted
 from benchmarks.naive_loop import run_naive
 from benchmarks.plots import plot_runs
 from benchmarks.rig_loop import RunSpec, run_rig
+from benchmarks import tracking
 from controller.schedule import FrameSchedule
 from vpigeon.errors import ConfigError
 
@@ -45,8 +52,14 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     p.add_argument("--seconds", type=float, default=30.0, help="rig-loop session length (default 30)")
     p.add_argument("--resolution", default="1280x720", help="WxH of the headless target (default 1280x720)")
-    p.add_argument("--mode", choices=("generate", "playback"), default="generate",
-                   help="generate, or playback + fill-in of a synthetic trial (default generate)")
+    p.add_argument("--mode", choices=("generate", "playback", "closedloop"), default="generate",
+                   help="generate, playback + fill-in of a synthetic trial, or closedloop (vs open loop) "
+                        "(default generate)")
+    p.add_argument("--tracker", choices=tracking.TRACKER_KINDS, default="sim",
+                   help="closedloop: the live bird from sim://, or the same through a local LSL stream")
+    p.add_argument("--tracker-hz", type=float, default=200.0, help="closedloop: tracker rate (default 200)")
+    p.add_argument("--content-lead-us", type=int, default=7000,
+                   help="closedloop: tracking.content_lead_us (default 7000)")
     p.add_argument("--load", type=int, default=0, help="CPU-burning processes beside the rig (default 0)")
     p.add_argument("--fifo", choices=("off", "on"), default="off",
                    help="the real-time layout (SCHED_FIFO by role) for every variant (default off)")
@@ -54,8 +67,9 @@ def _parser(prog: str) -> argparse.ArgumentParser:
                    help="frames rendered ahead by the pipelined loop (default 2)")
     p.add_argument("--content", choices=("process", "inline"), default="process",
                    help="the pipelined loop's content source (default: its own process)")
-    p.add_argument("--variants", default="ours,serial",
-                   help="comma-separated variants to run: ours, serial (default both)")
+    p.add_argument("--variants", default=None,
+                   help="comma-separated variants to run: ours, serial (default both); closedloop: "
+                        "closedloop, open (default both)")
     p.add_argument("--device", choices=DEVICE_KINDS, default="sim",
                    help="sim:// (in-process) or host (C firmware host build on a pty)")
     p.add_argument("--naive-seconds", type=float, default=0.0,
@@ -126,12 +140,15 @@ def bundle_info() -> dict:
 
 def _variants(args) -> list[tuple[str, int]]:
     """(name, render_ahead) of each variant asked for."""
-    table = {"ours": args.render_ahead, "serial": 0}
-    names = [n.strip() for n in args.variants.split(",") if n.strip()]
+    if args.mode == "closedloop":
+        table = {"closedloop": args.render_ahead, "open": args.render_ahead}
+    else:
+        table = {"ours": args.render_ahead, "serial": 0}
+    names = [n.strip() for n in (args.variants or ",".join(table)).split(",") if n.strip()]
     unknown = [n for n in names if n not in table]
     if unknown or not names:
         raise ConfigError(f"--variants {args.variants!r}: unknown {', '.join(unknown) or 'empty list'}",
-                          hint="use --variants ours,serial (or one of them)")
+                          hint=f"use --variants {','.join(table)} (or one of them)")
     return [(n, table[n]) for n in names]
 
 
@@ -147,11 +164,15 @@ def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
     if args.fifo == "on" and permitted is not True:
         info["fifo_refused"] = f"SCHED_FIFO not permitted ({permitted}); ran with ordinary scheduling"
     variants = _variants(args)
-    with CpuBurners(args.load), device_url(args.device) as url:
-        info["sync_url"] = url
+    closed = args.mode == "closedloop"
+    with CpuBurners(args.load), device_url(args.device) as url, \
+            (tracking.tracker_url(args.tracker, args.tracker_hz) if closed else contextlib.nullcontext("")) as track:
+        info["sync_url"], info["tracking_url"] = url, track
         for name, ahead in tqdm(variants, desc="bench variants", unit="variant", disable=None):
-            spec = RunSpec(args.seconds, size, args.mode, trial, url, prio, ahead, samples=args.samples,
-                           trace_memory=args.tracemalloc, content=args.content)
+            mode = ("closedloop" if name == "closedloop" else "generate") if closed else args.mode
+            spec = RunSpec(args.seconds, size, mode, trial, url, prio, ahead, samples=args.samples,
+                           trace_memory=args.tracemalloc, content=args.content, tracking_url=track,
+                           content_lead_us=args.content_lead_us)
             runs[name] = run_rig(spec, work_dir / name, warmup_s)
         info["gl"] = next(iter(runs.values()))["totals"]["render"] if runs else None
     if args.naive_seconds > 0:
@@ -160,7 +181,11 @@ def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
                                       work_dir / "naive", samples=args.samples,
                                       warmup_s=min(5.0, args.naive_seconds / 5))
     period = FrameSchedule(0, 120.0).period_ns
-    return runs, {name: report.summarize(r, period) for name, r in runs.items()}, info
+    summaries = {name: report.summarize(r, period) for name, r in runs.items()}
+    for name, r in runs.items():
+        if "track" in r:
+            summaries[name]["closed_loop"] = tracking.closed_loop_figures(r)
+    return runs, summaries, info
 
 
 def _load_trial(trial):
@@ -176,15 +201,21 @@ def build_report(args, argv: list[str], summaries: dict, info: dict) -> dict:
     ratios = {}
     if serial is not None and "ours" in summaries:
         ratios["ours"] = report.ratios(summaries["ours"], serial)
+    if "closedloop" in summaries and "open" in summaries:
+        ratios["closedloop"] = report.ratios(summaries["closedloop"], summaries["open"])
     if "naive" in summaries:
         ratios.update({f"{n}_vs_naive": report.ratios(summaries[n], summaries["naive"]) for n in rig_names})
     return {
         "format": "vpigeon-bench-rig", "version": 2, "command": " ".join(argv),
         "spec": {"seconds": args.seconds, "resolution": args.resolution, "mode": args.mode,
                  "load": args.load, "device": args.device, "rate_hz": 120.0, "samples": args.samples,
-                 "fifo": args.fifo, "render_ahead": args.render_ahead, "content": args.content},
+                 "fifo": args.fifo, "render_ahead": args.render_ahead, "content": args.content,
+                 **({"tracker": args.tracker, "tracker_hz": args.tracker_hz,
+                     "content_lead_us": args.content_lead_us} if args.mode == "closedloop" else {})},
         "machine": machine(info.get("gl")), "bundle": bundle_info(), "info": info, "variants": summaries,
-        "ratios": ratios, "targets": {n: report.targets(summaries[n]) for n in rig_names},
+        "ratios": ratios, "targets": {n: {**report.targets(summaries[n]),
+                                          **(tracking.closed_loop_targets(summaries[n]) if n == "closedloop" else {})}
+                                      for n in rig_names},
     }
 
 
@@ -205,8 +236,10 @@ def main(argv: list[str]) -> int:
     for name, s in summaries.items():
         if name == "naive":
             continue
-        base = serial if name == "ours" else None
-        print(report.format_table(f"{name}: {label}", s, base, result["ratios"].get(name)))
+        base, base_name = (serial, "serial") if name == "ours" else (summaries.get("open"), "open")
+        base = base if name in ("ours", "closedloop") else None
+        print(report.format_table(f"{name}: {label}", s, base, result["ratios"].get(name), base_name=base_name))
+        print("\n".join(tracking.format_lines(s)))
         print("targets:", json.dumps(result["targets"][name]))
     if "naive" in summaries:
         print(report.format_table(f"naive: {label} ({info['naive_seconds']:g} s)", summaries["naive"]))

@@ -55,6 +55,10 @@ class RunSpec:
         Also trace allocations with ``tracemalloc`` (slower; growth after warm-up by line).
     content : str
         ``loop.content`` (``"process"`` or ``"inline"``) for K >= 1.
+    tracking_url : str
+        ``tracking.url`` (closed-loop benchmark; "" = none).
+    content_lead_us : int
+        ``tracking.content_lead_us``.
     """
 
     seconds: float
@@ -68,6 +72,8 @@ class RunSpec:
     samples: int = 0
     trace_memory: bool = False
     content: str = "process"
+    tracking_url: str = ""
+    content_lead_us: int = 7000
 
 
 def rig_table(spec: RunSpec, work_dir: Path) -> dict:
@@ -82,6 +88,8 @@ def rig_table(spec: RunSpec, work_dir: Path) -> dict:
         "loop": {"render_ahead": spec.render_ahead, "content": spec.content},
         "realtime": {"fifo_priority": spec.fifo_priority},
         "control": {"socket": str(work_dir / "bench.sock")},
+        **({"tracking": {"url": spec.tracking_url, "allow_uncalibrated": True, "behaviour": "orient",
+                         "content_lead_us": spec.content_lead_us}} if spec.tracking_url else {}),
     }
 
 
@@ -120,6 +128,7 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
         probe_model = rig.model if isinstance(rig.model, TimedModel) else _NoModel()
         factory = _ProbedFactory(rig.factory, probe_model, n_slots)
         rig.loop.open_session = factory
+        tracker = rig.factory.tracker
         rig.loop.submit("start", {"mode": spec.mode, "seed": 7, "seconds": spec.seconds,
                                   "trial": str(spec.trial) if spec.trial else None})
         child = getattr(getattr(rig.content, "proc", None), "pid", None)
@@ -135,6 +144,7 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
             leave_realtime(rt)
         rss_t, rss = sampler.stop()
         traced = sampler.traced_growth()
+        tracker_counters = tracker.counters() if tracker is not None else {}
         gl = _gl_info(rig.target)
     finally:
         for part in reversed(parts):
@@ -143,7 +153,8 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
               "content_process_cpu_s": child_cpu1 - child_cpu0, "wall_s": (wall1 - wall0) / 1e9,
               "peak_rss_bytes": peak_rss_bytes(), "realtime": rt.as_dict(),
               "render_ahead": spec.render_ahead, "loop_dropped": rig.loop.last_session.get("dropped"),
-              "session_log": str(factory.log_path), "render": gl, "tracemalloc": traced}
+              "session_log": str(factory.log_path), "render": gl, "tracemalloc": traced,
+              "tracker": tracker_counters}
     return collect(factory.log_path, factory.ring, rss_t, rss, totals, warmup_s, n_slots)
 
 
@@ -175,7 +186,8 @@ def collect(log_path: Path, ring: TimedRing, rss_t: np.ndarray, rss: np.ndarray,
         ``scheduled_ns, started_ns, presented_ns, pulse_ns, edge_ns (n,) int64`` (``edge_ns``:
         the device's pulse edge on the host clock, -1 where unknown), ``dropped (n,) bool``,
         ``drop_reason (n,)``, ``stages``: name -> ``(n,) int64`` ns, ``cpu_ns (n,)`` loop-thread
-        CPU per slot, ``rss_t_ns``/``rss_bytes`` samples, ``warmup_s`` and ``totals``.
+        CPU per slot, ``rss_t_ns``/``rss_bytes`` samples, ``warmup_s`` and ``totals``;
+        ``track``: the closed-loop columns per frame (:func:`benchmarks.tracking.track_arrays`).
     """
     f = read_frames(log_path)
     n = len(f["frame_id"])
@@ -192,7 +204,8 @@ def collect(log_path: Path, ring: TimedRing, rss_t: np.ndarray, rss: np.ndarray,
                   "present": f["presented_ns"] - f["started_ns"]}
     stages.update(pulse=f["pulse_ns"] - f["presented_ns"], log_enqueue=log_ns)
     totals = {**totals, "frames_logged": int(n), "frames_planned": int(n_slots)}
-    return {"scheduled_ns": f["scheduled_ns"], "started_ns": f["started_ns"],
+    from benchmarks.tracking import track_arrays
+    return {"track": track_arrays(log_path, f), "scheduled_ns": f["scheduled_ns"], "started_ns": f["started_ns"],
             "presented_ns": f["presented_ns"], "pulse_ns": f["pulse_ns"],
             "edge_ns": f["device_pulse_host_ns"], "dropped": f["dropped"].astype(bool),
             "drop_reason": f["drop_reason"], "stages": stages, "cpu_ns": cpu_ns,

@@ -280,13 +280,15 @@ class _Worker:
 
     def _wanted(self, now_ns: int) -> int:
         """Slots that should exist now: those due within ``lead`` slots (before the anchor:
-        ``lead`` past the loop's consumption), within the ring's room."""
+        ``lead`` past the loop's consumption), within the ring's room. Closed loop: those due
+        within ``content_lead_us`` (before the anchor: the next one only)."""
         ring = self.ring
         room = ring.consumed + ring.capacity
+        ahead = 1 if self.engine is not None and self.engine.mode == Mode.CLOSEDLOOP else self.lead
         if self.schedule is None:
-            return min(room, ring.consumed + self.lead)
+            return min(room, ring.consumed + ahead)
         due = self.schedule.slots_due_by(now_ns + self._lead_ns())
-        return min(room, max(due, self.lead))
+        return min(room, max(due, ahead))
 
     def _lead_ns(self) -> int:
         """How long before its deadline the next slot is computed (closed loop: just before it)."""

@@ -164,3 +164,9 @@ def test_prefetched_model_frames_give_the_same_closed_loop(model):
 def test_behaviour_tables_are_validated(table, words):
     with pytest.raises(ConfigError, match=words.replace("[", r"\[").replace("]", r"\]")):
         config.from_dict({"behaviour": table})
+
+
+def test_the_documented_example_behaviours_are_the_defaults():
+    from pathlib import Path
+    example = config.load(Path(__file__).resolve().parents[1] / "docs" / "example-rig.toml")
+    assert example.behaviours == config.DEFAULT_BEHAVIOURS

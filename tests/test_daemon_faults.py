@@ -82,7 +82,8 @@ def _table(cfg) -> dict:
     d = cfg.as_dict()
     d.pop("source")
     d["calibration"] = {k: v for k, v in d["calibration"].items() if k != "extra"}
-    return {s: {k: ("" if v is None else v) for k, v in vals.items()} for s, vals in d.items()}
+    return {s: {k: ("" if v is None else v) for k, v in vals.items()} if isinstance(vals, dict) else vals
+            for s, vals in d.items()}  # [[behaviour]] is a list of tables
 
 
 def test_render_fault_mid_session_ends_in_a_safe_state(tmp_path, rig_bundle, monkeypatch):
