@@ -112,6 +112,27 @@ def test_bench_playback_host_firmware_under_load(tmp_path):
             assert res["variants"][name]["totals"]["realtime"]["sched_fifo"] is True
 
 
+@pytest.mark.parametrize("tracker", ["sim", "lsl"])
+def test_bench_closedloop_against_open_loop_with_sample_latencies(tmp_path, capsys, tracker):
+    require("Mesa EGL (headless OpenGL 3.3)", egl_available(), _EGL_HINT)
+    out = tmp_path / "bench.json"
+    rc = bench_cli.main(["bench", "--mode", "closedloop", "--tracker", tracker, "--tracker-hz", "250",
+                         "--seconds", "1", "--resolution", "96x64", "--json", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    _check_report(res, {"closedloop", "open"}, 120, out.with_suffix(".png"))
+    assert res["spec"]["tracker"] == tracker and res["info"]["tracking_url"].startswith(f"{tracker}://")
+    c = res["variants"]["closedloop"]["closed_loop"]
+    assert c["frames"] == 120 and c["tracker"]["accepted"] > 0
+    if c["receive_to_present"]["n"]:
+        _check_stats(c["device_to_present"])
+        _check_stats(c["receive_to_present"])
+        assert c["device_to_present"]["median_us"] >= c["receive_to_present"]["median_us"]
+    assert res["variants"]["open"]["closed_loop"] == {"frames": 0}  # generate: no closed-loop slot
+    assert "receive_to_present_p99_le_12ms_zero_dropped" in res["targets"]["closedloop"]
+    assert "ours/open" in capsys.readouterr().out
+
+
 def test_bench_cli_keeps_named_benchmarks(capsys):
     assert bench_cli.main(["bench", "--help"]) == 0
     text = capsys.readouterr().out
