@@ -158,3 +158,32 @@ def test_session_log_writes_the_tracking_table_and_fallback_events(tmp_path):
     events = [(e["kind"], e["frame_id"]) for e in read_events(tmp_path / "s.sqlite")]
     assert events == [("tracking_lost", 1), ("tracking_resumed", 2), ("tracking_lost", 4),
                       ("tracking_resumed", 6)]
+
+
+def test_closed_loop_slots_allocate_nothing_in_steady_state():
+    """Reading samples (seqlock), steering, prefetching and the tracking records: no growth per slot."""
+    import gc
+    import tracemalloc
+    loop, runs, target, device, clock, content, buffer = make_closedloop_rig(
+        url="sim://circle?rate_hz=250&dropout=0.05&nan=0.01&swap=0.01", table={"loop": {"ring_records": 512}})
+    loop.submit("start", {"seed": 1, "mode": "closedloop", "behaviour": "follow"})
+    loop.apply_commands()
+    for _ in range(300):
+        loop.step()
+        content.engine.prefetch()
+    gc.collect()
+    gc.disable()
+    growth = []
+    try:
+        tracemalloc.start()
+        for _ in range(3):  # the first windows absorb one-off warm-up (free lists of floats, numpy caches)
+            before = tracemalloc.get_traced_memory()[0]
+            for _ in range(1200):
+                loop.step()
+                content.engine.prefetch()
+            growth.append(tracemalloc.get_traced_memory()[0] - before)
+        tracemalloc.stop()
+    finally:
+        gc.enable()
+    assert runs[0].dropped == 0 and buffer.counters()["rejected_jump"] > 0
+    assert growth[-1] < 4096, growth  # a kept 16-byte object per slot would be 19 kB
