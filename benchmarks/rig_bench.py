@@ -42,6 +42,7 @@ from benchmarks.naive_loop import run_naive
 from benchmarks.plots import plot_runs
 from benchmarks.rig_loop import RunSpec, run_rig
 from benchmarks import tracking
+from controller.config import TrackingConfig
 from controller.schedule import FrameSchedule
 from vpigeon.errors import ConfigError
 
@@ -58,8 +59,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--tracker", choices=tracking.TRACKER_KINDS, default="sim",
                    help="closedloop: the live bird from sim://, or the same through a local LSL stream")
     p.add_argument("--tracker-hz", type=float, default=200.0, help="closedloop: tracker rate (default 200)")
-    p.add_argument("--content-lead-us", type=int, default=7000,
-                   help="closedloop: tracking.content_lead_us (default 7000)")
+    p.add_argument("--content-lead-us", type=int, default=TrackingConfig.content_lead_us,
+                   help=f"closedloop: tracking.content_lead_us (default {TrackingConfig.content_lead_us})")
     p.add_argument("--load", type=int, default=0, help="CPU-burning processes beside the rig (default 0)")
     p.add_argument("--fifo", choices=("off", "on"), default="off",
                    help="the real-time layout (SCHED_FIFO by role) for every variant (default off)")

@@ -73,7 +73,7 @@ class RunSpec:
     trace_memory: bool = False
     content: str = "process"
     tracking_url: str = ""
-    content_lead_us: int = 7000
+    content_lead_us: int = 6000
 
 
 def rig_table(spec: RunSpec, work_dir: Path) -> dict:

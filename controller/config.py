@@ -126,7 +126,7 @@ class TrackingConfig:
     max_speed_mm_s: float = 3000.0  # a pose further from the last than this speed allows is a jump
     jump_floor_mm: float = 30.0  # ... plus this much noise
     behaviour: str = ""  # behaviour of `mode closedloop` without --behaviour ("" = the first)
-    content_lead_us: int = 7000  # closed loop: a slot is computed this long before its deadline
+    content_lead_us: int = 6000  # closed loop: a slot is computed this long before its deadline
     render_ahead: int = 1  # closed loop: frames rendered ahead
     prefetch_frames: int = 8  # closed loop: model frames computed ahead of the slots
     allow_uncalibrated: bool = False  # run without a tracking calibration (mocap frame = world frame)

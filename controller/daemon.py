@@ -133,6 +133,7 @@ class Daemon:
         self.exit_code = 0
         self._reported = 0
         self.verdicts: list[str] = []  # one verdict line per session that ended
+        self._tracker_reported = False
 
     def _open(self) -> None:
         cfg = self.cfg
@@ -216,6 +217,16 @@ class Daemon:
             if warning:
                 logger.warning("%s", warning)
             self._report_ended_sessions()
+            self._check_tracker()
+
+    def _check_tracker(self) -> None:
+        """Say once when the tracker process has ended (closed-loop slots then fall back to the gait)."""
+        tracker = getattr(self.factory, "tracker", None)
+        if tracker is None or self._tracker_reported or tracker.alive():
+            return
+        self._tracker_reported = True
+        logger.error("the tracker process for %s ended (exit %s); closed-loop slots fall back to the "
+                     "open-loop gait; restart the daemon", tracker.url, tracker.proc.poll())
 
     def _report_ended_sessions(self) -> None:
         """Log the verdict line of each session that ended since the last call (off the loop thread)."""

@@ -187,3 +187,32 @@ def test_closed_loop_slots_allocate_nothing_in_steady_state():
         gc.enable()
     assert runs[0].dropped == 0 and buffer.counters()["rejected_jump"] > 0
     assert growth[-1] < 4096, growth  # a kept 16-byte object per slot would be 19 kB
+
+
+def test_the_serial_loop_runs_closed_loop_too_reading_the_sample_at_its_wake_up():
+    from controller import config
+    from controller.clock import FakeClock
+    from controller.loop import RigLoop
+    from controller.session_factory import SessionFactory
+    from controller.tracking.live import LiveTrack
+    from test_loop_helpers import RecordingDevice, RecordingTarget, WalkModel
+    from tracking_helpers import ScheduledBuffer
+    cfg = config.from_dict({"loop": {"render_ahead": 0}, "tracking": {"url": "sim://circle"}})
+    clock = FakeClock()
+    track = LiveTrack(ScheduledBuffer("sim://circle?rate_hz=200", clock, clock.t_ns), LOST_AFTER_NS, clock)
+    factory = SessionFactory(cfg, WalkModel(), RecordingDevice(), with_log=False, track=track)
+    runs = []
+
+    def open_session(args, now_ns):
+        runs.append(factory(args, now_ns))
+        return runs[-1]
+
+    loop = RigLoop(clock, RecordingTarget(clock), factory.device, open_session, factory.resolve_mode)
+    loop.submit("start", {"seconds": 0.5, "mode": "closedloop", "behaviour": "approach"})
+    loop.run()
+    run = runs[0]
+    times, _, _, _ = ring_rows(run)
+    ti = run.ring.track_int[:run.ring.written]
+    assert run.dropped == 0 and np.all(ti[1:, TCOL_STATE] == TrackState.TRACKING)
+    assert np.array_equal(ti[:, TCOL_READ], times[:, COL_SCHEDULED])  # read at the slot's own deadline
+    assert np.all(ti[:, 1] == 2)
