@@ -130,6 +130,8 @@ class TrackingConfig:
     render_ahead: int = 1  # closed loop: frames rendered ahead
     prefetch_frames: int = 8  # closed loop: model frames computed ahead of the slots
     allow_uncalibrated: bool = False  # run without a tracking calibration (mocap frame = world frame)
+    head_perspective: bool = False  # closed loop: the off-axis camera follows the tracked eye
+    eye_offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the eye in the tracked body's frame
 
 
 @dataclasses.dataclass(frozen=True)
@@ -252,6 +254,7 @@ _CHECKS = {
     "tracking.content_lead_us": lambda v: 500 <= v <= 1_000_000,
     "tracking.render_ahead": lambda v: 1 <= v <= 8,
     "tracking.prefetch_frames": lambda v: 1 <= v <= 1024,
+    "tracking.eye_offset_mm": lambda v: all(abs(c) <= 1000 for c in v),
     "behaviour.name": lambda v: v.isidentifier(),
     "behaviour.kind": lambda v: v in BEHAVIOUR_KEYS,
     "behaviour.turn_gain_per_s": lambda v: 0 <= v <= 1000,

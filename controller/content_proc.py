@@ -230,8 +230,9 @@ class _Worker:
             from controller.realtime import apply_role
             apply_role("content", realtime.get("priority", 0), realtime.get("cpus"))
         self.clock = MonotonicClock()
+        from controller.parts import head_camera_factory
         self.factory = SessionFactory(cfg, open_model(cfg), None, with_log=False,
-                                      track=self._track(cfg, tracker_fd))
+                                      track=self._track(cfg, tracker_fd), camera=head_camera_factory(cfg))
         self.engine = None
         self.running = True
         gc.collect()

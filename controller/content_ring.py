@@ -26,7 +26,8 @@ from controller.records import TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS, Mode
 FIELDS = (("slot", np.int64, ()), ("model_frame", np.int64, ()), ("ready_ns", np.int64, ()),
           ("mode", np.int64, ()), ("pose", np.float32, (24,)), ("world_pos_mm", np.float32, (4, 3)),
           ("world_rot", np.float32, (4, 3, 3)), ("track_int", np.int64, (len(TRACK_INT_COLUMNS),)),
-          ("track_float", np.float64, (len(TRACK_FLOAT_COLUMNS),)))
+          ("track_float", np.float64, (len(TRACK_FLOAT_COLUMNS),)), ("camera", np.int64, ()),
+          ("view", np.float32, (4, 4)), ("proj", np.float32, (4, 4)))
 _HEADER = ("produced", "consumed", "generation", "reserved")
 
 
@@ -57,6 +58,9 @@ class ContentRing:
     track_int : ndarray (capacity, len(TRACK_INT_COLUMNS)) int64
     track_float : ndarray (capacity, len(TRACK_FLOAT_COLUMNS)) float64
         The slot's closed-loop tracking record (:mod:`controller.records`).
+    camera : ndarray (capacity,) int64
+    view, proj : ndarray (capacity, 4, 4) float32
+        Head-tracked perspective: 1 where the slot has its own camera, and the camera.
     """
 
     def __init__(self, buffer, capacity: int):
@@ -113,6 +117,11 @@ class ContentRing:
         self.world_rot[i] = engine.out_rot
         self.track_int[i] = engine.track_int
         self.track_float[i] = engine.track_float
+        camera = engine.camera
+        self.camera[i] = camera is not None
+        if camera is not None:
+            self.view[i] = camera.view
+            self.proj[i] = camera.proj
         self.ready_ns[i] = ready_ns
         self.publish(k + 1)
 

@@ -24,8 +24,8 @@ from controller.clock import MonotonicClock, VsyncClock
 from controller.config import RigConfig
 from controller.control import ControlServer
 from controller.loop import RigLoop
-from controller.parts import (ModelShape, apply_calibration, live_track, open_content, open_device,
-                              open_target, open_tracker)
+from controller.parts import (ModelShape, apply_calibration, head_camera_factory, live_track, open_content,
+                              open_device, open_target, open_tracker)
 from controller.realtime import enter_realtime, leave_realtime
 from controller.sdnotify import SdNotifier
 from controller.session_factory import SessionFactory
@@ -62,6 +62,7 @@ def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_mode
     period_ns = int(1e9 / cfg.display.refresh_hz)
     clock = (VsyncClock(lead_ns=3 * period_ns // 4, spin_ns=spin_ns) if cfg.display.target == "window"
              else MonotonicClock(spin_ns))
+    camera = head_camera_factory(cfg)  # checked before anything starts
     tracker = open_tracker(cfg)  # before the content process, which maps its sample buffer
     if tracker is not None:
         parts.append(tracker)
@@ -76,7 +77,8 @@ def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_mode
     device = open_device(cfg)
     parts.append(device)
     factory = SessionFactory(cfg, model, device, calibration, content=content,
-                             track=live_track(cfg, tracker, clock), tracker=tracker)
+                             track=live_track(cfg, tracker, clock), tracker=tracker,
+                             camera=camera)
     if content is not None and getattr(content, "engine_factory", True) is None:
         content.engine_factory = factory.engine  # inline content: engines built here
     loop = RigLoop(clock, target, device, factory, factory.resolve_mode, notifier)

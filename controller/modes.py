@@ -42,8 +42,8 @@ import numpy as np
 
 from controller.arena import Arena
 from controller.kinematics import BodyIntegrator, StartPose
-from controller.records import (TCOL_BEHAVIOUR, TCOL_FREEZE, TCOL_SPEED, TCOL_STATE, TCOL_TURN,
-                                TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS, Mode, TrackState)
+from controller.records import (TCOL_BEHAVIOUR, TCOL_EYE, TCOL_FREEZE, TCOL_POSE, TCOL_SPEED, TCOL_STATE,
+                                TCOL_TURN, TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS, Mode, TrackState)
 from controller.tracking.poses import heading_of
 from controller.schedule import exact_rate
 from controller.trial import Trial
@@ -68,6 +68,9 @@ class ContentEngine:
         The tracking input of closed-loop mode (``read(k, track_int, track_float) -> state``).
     prefetch_frames : int
         Model frames :meth:`prefetch` may compute ahead in closed-loop mode.
+    camera : controller.tracking.head_camera.HeadCamera, optional
+        Head-tracked perspective: each slot's camera (``camera.view``/``proj``) follows the
+        tracked eye in closed-loop mode (the calibrated eye otherwise).
 
     Attributes
     ----------
@@ -77,7 +80,7 @@ class ContentEngine:
     """
 
     def __init__(self, model, order: int, arena: Arena, model_fps: float, display_hz: float,
-                 behaviours: tuple = (), track=None, prefetch_frames: int = 8):
+                 behaviours: tuple = (), track=None, prefetch_frames: int = 8, camera=None):
         self.model = model
         self.order = int(order)
         self.arena = arena
@@ -99,7 +102,7 @@ class ContentEngine:
         self._trial: Trial | None = None
         self._trial_pos = 0
         self._prepare = getattr(model, "prepare_generate", None)
-        self.behaviours, self.track = tuple(behaviours), track
+        self.behaviours, self.track, self.camera = tuple(behaviours), track, camera
         self.behaviour = None
         self.track_int = np.zeros(len(TRACK_INT_COLUMNS), np.int64)
         self.track_float = np.zeros(len(TRACK_FLOAT_COLUMNS))
@@ -161,6 +164,9 @@ class ContentEngine:
             self._read_track(k)
         else:
             self.track_int[TCOL_STATE] = TrackState.NONE
+        if self.camera is not None:
+            self.camera.update(self._tracking and self.mode == Mode.CLOSEDLOOP, self.track_float[TCOL_POSE],
+                               self.track_float[TCOL_EYE])
         while self.steps <= need:
             self._step()
         if rem == 0 or self.steps - 1 == m:

@@ -70,6 +70,30 @@ def open_tracker(cfg: RigConfig):
     return TrackerProcess(settings, {"priority": priority} if priority else None)
 
 
+def head_camera_factory(cfg: RigConfig, geometry: dict | None = None):
+    """``() -> HeadCamera`` for ``tracking.head_perspective`` (None when off).
+
+    The screen and the calibrated eye come from ``geometry`` (a calibration file's
+    geometry section, e.g. the one a session logged) or from ``calibration.file``.
+    """
+    t = cfg.tracking
+    if not (t.url and t.head_perspective):
+        return None
+    from calibration.geometry import DisplayGeometry
+    from controller.tracking.head_camera import HeadCamera
+    if geometry is None:
+        if cfg.calibration.file is not None:
+            from calibration.calfile import read_calibration
+            geometry = read_calibration(cfg.calibration.file).get("geometry")
+        if geometry is None:
+            raise CalibrationError("tracking.head_perspective needs the calibration file's geometry section "
+                                   "(the screen the camera looks through)",
+                                   hint="run `vpigeon calibrate display` and set calibration.file")
+    geom = DisplayGeometry.from_dict(geometry, "calibration geometry")
+    offset = tuple(t.eye_offset_mm)
+    return lambda: HeadCamera.from_geometry(geom, offset)
+
+
 def live_track(cfg: RigConfig, tracker, clock):
     """The content engine's tracking input over ``tracker``'s buffer in this process (None without one)."""
     if tracker is None:
@@ -165,4 +189,6 @@ def _plain(value):
         return {k: _plain(v) for k, v in dataclasses.asdict(value).items()}
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):  # the calibration record's matrices and sizes stay numbers
+        return [_plain(v) for v in value]
     return str(value)

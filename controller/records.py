@@ -73,12 +73,14 @@ TRACK_INT_COLUMNS = ("track_state", "behaviour", "sample_seq", "sample_device_ns
                      "sample_read_ns")
 (TCOL_STATE, TCOL_BEHAVIOUR, TCOL_SEQ, TCOL_DEVICE, TCOL_RECEIVE, TCOL_READ) = range(len(TRACK_INT_COLUMNS))
 #: float64 tracking columns: the live bird's pose in the world (arena) frame, mm and unit
-#: quaternion (w, x, y, z), and the behaviour's output for the slot (heading change added, rad;
-#: the gait's speed scale; 1.0 while frozen)
+#: quaternion (w, x, y, z), the behaviour's output for the slot (heading change added, rad;
+#: the gait's speed scale; 1.0 while frozen) and, with ``tracking.head_perspective``, the eye the
+#: camera was placed at (world mm; 0 without)
 TRACK_FLOAT_COLUMNS = ("live_x_mm", "live_y_mm", "live_z_mm", "live_qw", "live_qx", "live_qy", "live_qz",
-                       "turn_rad", "speed_scale", "freeze")
+                       "turn_rad", "speed_scale", "freeze", "eye_x_mm", "eye_y_mm", "eye_z_mm")
 TCOL_POSE = slice(0, 7)
 TCOL_TURN, TCOL_SPEED, TCOL_FREEZE = 7, 8, 9
+TCOL_EYE = slice(10, 13)
 
 
 #: int64 columns of ``FrameRing.times``, in order (all host monotonic ns except the ids).
@@ -153,7 +155,7 @@ class FrameRing:
         dict or None
             ``times (n, len(TIME_COLUMNS))``, ``flags (n, len(FLAG_COLUMNS))``, ``pose (n, 24)``,
             ``world_pos_mm (n, 4, 3)``, ``world_rot (n, 4, 3, 3)``, ``track_int (n, 6)``,
-            ``track_float (n, 10)``; None when empty.
+            ``track_float (n, 13)``; None when empty.
         """
         end = self.written
         start = self.read

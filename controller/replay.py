@@ -81,8 +81,11 @@ def replay(session: str | Path, bundle: str | Path | None = None, model=None) ->
     if not np.array_equal(ids, np.arange(len(ids))):
         raise SessionError(f"{session}: frame ids are not 0..{len(ids) - 1} without gaps")
     track = read_tracking(session)
+    from controller.parts import head_camera_factory
+    geometry = ((meta.get("calibration") or {}).get("record") or {}).get("geometry")
     factory = SessionFactory(cfg, model, None, with_log=False,
-                             track=LoggedTrack(track["frame_id"], track["track_int"], track["track_float"]))
+                             track=LoggedTrack(track["frame_id"], track["track_int"], track["track_float"]),
+                             camera=head_camera_factory(cfg, geometry) if geometry else None)
     engine = factory.engine()
     logged_track = {int(k): i for i, k in enumerate(track["frame_id"])}
     changes: dict[int, list[dict]] = {}

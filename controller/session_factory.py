@@ -65,14 +65,17 @@ class SessionFactory:
         process builds its own); None: closed-loop mode only if ``tracking_ready``.
     tracker : TrackerProcess, optional
         Its counters go into each session's metadata at the end.
+    camera : callable, optional
+        ``camera() -> HeadCamera`` for each engine (``tracking.head_perspective``;
+        :func:`controller.parts.head_camera_factory`).
     """
 
     def __init__(self, cfg: RigConfig, model, device, calibration: dict | None = None,
                  with_log: bool = True, extra_meta: dict | None = None, content=None, track=None,
-                 tracker=None):
+                 tracker=None, camera=None):
         self.cfg, self.model, self.device = cfg, model, device
         self.content = content
-        self.track, self.tracker = track, tracker
+        self.track, self.tracker, self.camera = track, tracker, camera
         self.calibration = calibration or {}
         self.with_log = with_log
         self.extra_meta = extra_meta or {}
@@ -120,7 +123,8 @@ class SessionFactory:
         arena = Arena(self.cfg.arena, self.model_fps)
         return ContentEngine(self.model, self.order, arena, self.model_fps,
                              self.cfg.display.refresh_hz, make_behaviours(self.cfg.behaviours, self.model_fps),
-                             self.track, self.cfg.tracking.prefetch_frames)
+                             self.track, self.cfg.tracking.prefetch_frames,
+                             self.camera() if self.camera is not None else None)
 
     def __call__(self, args: dict, now_ns: int) -> SessionRun:
         mode, seed, trial = self.resolve_mode(args)

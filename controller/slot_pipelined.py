@@ -232,6 +232,8 @@ class PipelinedStepper:
             i, f = j % ring.capacity, j % self.n_fbo
             if t0 >= until_ns or (ring.mode[i] == Mode.CLOSEDLOOP and j > k + self.K_closed):
                 break
+            if ring.camera[i]:  # head-tracked perspective: this slot's own camera
+                target.set_camera(ring.view[i], ring.proj[i])
             target.render_slot(j, ring.world_pos_mm[i], ring.world_rot[i], ring.mode[i] == Mode.BLANK)
             self.fbo_slot[f], self.fbo_start_ns[f], self.fbo_done_ns[f] = j, t0, NO_TIME
             self.submit_ewma_ns += 0.1 * ((clock.now_ns() - t0) - self.submit_ewma_ns)

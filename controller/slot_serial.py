@@ -70,6 +70,8 @@ class SerialStepper:
         model_frame = engine.advance_to_slot(k)
         pose_ready = clock.now_ns()
         patch = run.patch_on
+        if engine.camera is not None:  # head-tracked perspective: this slot's own camera
+            loop.target.set_camera(engine.camera.view, engine.camera.proj)
         if engine.mode == Mode.BLANK:
             loop.target.draw_blank(patch)
         else:

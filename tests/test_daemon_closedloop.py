@@ -41,6 +41,8 @@ file = "{cal}"
 [tracking]
 url = "{TRACKER}"
 behaviour = "orient"
+head_perspective = true
+eye_offset_mm = [15.0, 0.0, 10.0]
 """
     cfg = write_config(tmp, rig_bundle, extra=extra)
     geometry = DisplayGeometry(screen_size_mm=(400.0, 250.0), resolution_px=(96, 64), viewing_distance_mm=300.0)
@@ -103,5 +105,8 @@ def test_calibrate_then_run_closed_loop_log_replay_and_export(rig, capsys):
     radius = np.hypot(data["track_live_x_mm"][tracking], data["track_live_y_mm"][tracking])
     assert np.all(np.abs(radius - 300.0) < 1e-6)  # mapped back to the world frame by the calibration
     assert np.all(np.isnan(data["track_live_x_mm"][~closed]))
+    eyes = np.stack([data[f"track_eye_{a}_mm"][tracking] for a in "xyz"], axis=1)
+    in_front = data["track_live_x_mm"][tracking] < -100.0  # the live bird on the viewing side of the glass
+    assert len(np.unique(eyes[in_front], axis=0)) > 50  # the camera followed its head there (replayed above)
     header = export_csv(session, tmp / "s.csv").read_text().splitlines()[0].split(",")
     assert "live_x_mm" in header and "sample_receive_ns" in header

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controller.records import (COL_DROPPED, COL_PRESENTED, COL_RENDER_START, COL_SCHEDULED, TCOL_READ,
-                                TCOL_RECEIVE, TCOL_SEQ, TCOL_STATE, Mode, TrackState)
+                                TCOL_RECEIVE, TCOL_SEQ, TCOL_STATE, TRACK_FLOAT_COLUMNS, Mode, TrackState)
 from test_loop_helpers import ring_rows
 from tracking_helpers import LOST_AFTER_NS, make_closedloop_rig
 
@@ -146,14 +146,14 @@ def test_session_log_writes_the_tracking_table_and_fallback_events(tmp_path):
         i = ring.slot()
         ring.times[i, 0] = k
         ring.track_int[i] = [state, 1, k, 10 * k, 10 * k + 1, 10 * k + 2]
-        ring.track_float[i] = np.arange(10) + k + 0.1
+        ring.track_float[i] = np.arange(len(TRACK_FLOAT_COLUMNS)) + k + 0.1
         ring.commit()
     log = SessionLog(tmp_path / "s.sqlite", ring, {"format": "vpigeon-session"})
     log.flush()
     log.close()
     track = read_tracking(tmp_path / "s.sqlite")
     assert track["frame_id"].tolist() == [1, 2, 3, 4, 5, 6]  # only closed-loop slots
-    assert track["track_float"][0].tolist() == (np.arange(10) + 1.1).tolist()  # exact float64
+    assert track["track_float"][0].tolist() == (np.arange(len(TRACK_FLOAT_COLUMNS)) + 1.1).tolist()  # float64
     assert track["sample_receive_ns"].tolist() == [11, 21, 31, 41, 51, 61]
     events = [(e["kind"], e["frame_id"]) for e in read_events(tmp_path / "s.sqlite")]
     assert events == [("tracking_lost", 1), ("tracking_resumed", 2), ("tracking_lost", 4),
