@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -19,7 +20,8 @@ from test_daemon_helpers import (require_egl, rig_bundle, start_daemon, stop_dae
                                  wait_socket, write_config)
 
 YAW_DEG, OFFSET_MM = 30.0, np.array([500.0, -200.0, 0.0])
-TRACKER = (f"sim://circle?radius_mm=300&period_s=6&rate_hz=250&latency_ms=2&jitter_ms=0.3"
+CENTER_MM = (-450.0, 0.0)  # the live bird walks on the viewing side of the glass (x < 0)
+TRACKER = (f"sim://circle?radius_mm=300&period_s=6&rate_hz=250&latency_ms=2&jitter_ms=0.3&center_mm=-450,0"
            f"&mocap_yaw_deg={YAW_DEG:g}&mocap_offset_mm={','.join(f'{v:g}' for v in OFFSET_MM)}")
 
 
@@ -74,14 +76,14 @@ def test_calibrate_then_run_closed_loop_log_replay_and_export(rig, capsys):
         assert request(sock, "start", mode="generate", seed=7)["ok"]
         wait_frames(sock, 60)
         assert ctl_main(["ctl", "--socket", str(sock), "mode", "closedloop", "--behaviour", "approach"]) == 0
-        reply = capsys.readouterr().out
-        assert '"behaviour": "approach"' in reply
-        st = wait_frames(sock, 300)
+        reply = json.loads(capsys.readouterr().out)
+        assert reply["behaviour"] == "approach"
+        st = wait_frames(sock, reply["frame"] + 240)
         assert st["mode"] == "closedloop"
         bad = request(sock, "mode", mode="closedloop", behaviour="moonwalk")
         assert not bad["ok"] and "moonwalk" in bad["error"]
         assert request(sock, "mode", mode="generate", seed=2)["ok"]
-        wait_frames(sock, 360)
+        wait_frames(sock, st["frame"] + 60)
         session = request(sock, "stop")["session"]
     finally:
         rc, out = stop_daemon(proc)
@@ -102,11 +104,15 @@ def test_calibrate_then_run_closed_loop_log_replay_and_export(rig, capsys):
     closed = data["track_track_state"] >= 0
     assert closed.sum() == c["frames"] and data["mode"][closed].tolist() == [4] * int(closed.sum())
     tracking = data["track_track_state"] == 1
-    radius = np.hypot(data["track_live_x_mm"][tracking], data["track_live_y_mm"][tracking])
+    radius = np.hypot(data["track_live_x_mm"][tracking] - CENTER_MM[0], data["track_live_y_mm"][tracking])
     assert np.all(np.abs(radius - 300.0) < 1e-6)  # mapped back to the world frame by the calibration
     assert np.all(np.isnan(data["track_live_x_mm"][~closed]))
     eyes = np.stack([data[f"track_eye_{a}_mm"][tracking] for a in "xyz"], axis=1)
-    in_front = data["track_live_x_mm"][tracking] < -100.0  # the live bird on the viewing side of the glass
-    assert len(np.unique(eyes[in_front], axis=0)) > 50  # the camera followed its head there (replayed above)
+    heading = np.arctan2(2 * data["track_live_qw"][tracking] * data["track_live_qz"][tracking],
+                         1 - 2 * data["track_live_qz"][tracking] ** 2)  # the sim's bird only yaws
+    expect = np.stack([data["track_live_x_mm"][tracking] + 15.0 * np.cos(heading),
+                       data["track_live_y_mm"][tracking] + 15.0 * np.sin(heading),
+                       data["track_live_z_mm"][tracking] + 10.0], axis=1)
+    assert np.allclose(eyes, expect, atol=1e-6)  # the camera followed its head (and replay recomputed it)
     header = export_csv(session, tmp / "s.csv").read_text().splitlines()[0].split(",")
     assert "live_x_mm" in header and "sample_receive_ns" in header
