@@ -59,6 +59,10 @@ class RunSpec:
         ``display.target``: ``"headless"`` (EGL offscreen) or ``"window"`` (the window target,
         fullscreen on monitor 0 of ``$DISPLAY``; its mode is used even if it is not ``size_px``;
         a refresh that is not paced by a vblank, as under Xvfb, is allowed and logged).
+    tracking_url : str
+        ``tracking.url`` (closed-loop benchmark; "" = none).
+    content_lead_us : int
+        ``tracking.content_lead_us``.
     """
 
     seconds: float
@@ -73,6 +77,8 @@ class RunSpec:
     trace_memory: bool = False
     content: str = "process"
     target: str = "headless"
+    tracking_url: str = ""
+    content_lead_us: int = 6000
 
 
 def rig_table(spec: RunSpec, work_dir: Path) -> dict:
@@ -90,6 +96,8 @@ def rig_table(spec: RunSpec, work_dir: Path) -> dict:
         "loop": {"render_ahead": spec.render_ahead, "content": spec.content},
         "realtime": {"fifo_priority": spec.fifo_priority},
         "control": {"socket": str(work_dir / "bench.sock")},
+        **({"tracking": {"url": spec.tracking_url, "allow_uncalibrated": True, "behaviour": "orient",
+                         "content_lead_us": spec.content_lead_us}} if spec.tracking_url else {}),
     }
 
 
@@ -128,6 +136,7 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
         probe_model = rig.model if isinstance(rig.model, TimedModel) else _NoModel()
         factory = _ProbedFactory(rig.factory, probe_model, n_slots)
         rig.loop.open_session = factory
+        tracker = rig.factory.tracker
         rig.loop.submit("start", {"mode": spec.mode, "seed": 7, "seconds": spec.seconds,
                                   "trial": str(spec.trial) if spec.trial else None})
         child = getattr(getattr(rig.content, "proc", None), "pid", None)
@@ -143,6 +152,7 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
             leave_realtime(rt)
         rss_t, rss = sampler.stop()
         traced = sampler.traced_growth()
+        tracker_counters = tracker.counters() if tracker is not None else {}
         gl = _gl_info(rig.target)
     finally:
         for part in reversed(parts):
@@ -152,7 +162,8 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
               "peak_rss_bytes": peak_rss_bytes(), "realtime": rt.as_dict(),
               "render_ahead": cfg.loop.render_ahead, "loop_dropped": rig.loop.last_session.get("dropped"),
               "session_log": str(factory.log_path), "render": gl, "tracemalloc": traced,
-              "target": spec.target, "display_timing": read_meta(factory.log_path).get("display_timing")}
+              "target": spec.target, "display_timing": read_meta(factory.log_path).get("display_timing"),
+              "tracker": tracker_counters}
     return collect(factory.log_path, factory.ring, rss_t, rss, totals, warmup_s, n_slots)
 
 
@@ -185,7 +196,8 @@ def collect(log_path: Path, ring: TimedRing, rss_t: np.ndarray, rss: np.ndarray,
         the device's pulse edge on the host clock, -1 where unknown), ``dropped (n,) bool``,
         ``drop_reason (n,)``, ``present_source (n,)`` (:class:`controller.records.PresentSource`),
         ``stages``: name -> ``(n,) int64`` ns, ``cpu_ns (n,)`` loop-thread
-        CPU per slot, ``rss_t_ns``/``rss_bytes`` samples, ``warmup_s`` and ``totals``.
+        CPU per slot, ``rss_t_ns``/``rss_bytes`` samples, ``warmup_s`` and ``totals``;
+        ``track``: the closed-loop columns per frame (:func:`benchmarks.tracking.track_arrays`).
     """
     f = read_frames(log_path)
     n = len(f["frame_id"])
@@ -202,7 +214,8 @@ def collect(log_path: Path, ring: TimedRing, rss_t: np.ndarray, rss: np.ndarray,
                   "present": f["presented_ns"] - f["started_ns"]}
     stages.update(pulse=f["pulse_ns"] - f["presented_ns"], log_enqueue=log_ns)
     totals = {**totals, "frames_logged": int(n), "frames_planned": int(n_slots)}
-    return {"scheduled_ns": f["scheduled_ns"], "started_ns": f["started_ns"],
+    from benchmarks.tracking import track_arrays
+    return {"track": track_arrays(log_path, f), "scheduled_ns": f["scheduled_ns"], "started_ns": f["started_ns"],
             "presented_ns": f["presented_ns"], "pulse_ns": f["pulse_ns"],
             "edge_ns": f["device_pulse_host_ns"], "dropped": f["dropped"].astype(bool),
             "drop_reason": f["drop_reason"], "present_source": f["present_source"],

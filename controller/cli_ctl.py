@@ -5,6 +5,7 @@
     vpigeon ctl start [--mode generate] [--seed 7] [--trial FILE]
                       [--subject ID] [--condition NAME] [--notes TEXT]
     vpigeon ctl mode playback --trial FILE      (or: mode generate --seed 3, mode hold, mode blank)
+    vpigeon ctl mode closedloop --behaviour approach   (a [[behaviour]] of the rig config)
     vpigeon ctl stall --ms 200 [--frame N]      (inject a stall: tests, watchdog checks)
     vpigeon ctl stop | shutdown
 
@@ -52,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
             s.add_argument("--notes", help="free text stored in the session")
         s.add_argument("--seed", type=int)
         s.add_argument("--trial", help="playback trial (.npz container)")
+        s.add_argument("--behaviour", help="closedloop: the behaviour's name (default: tracking.behaviour)")
         s.add_argument("--json", **json_again)
     s = sub.add_parser("stall", help="inject a stall (tests, watchdog checks)")
     s.add_argument("--ms", type=float, default=100.0)

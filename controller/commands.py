@@ -84,6 +84,8 @@ ARGS: dict[str, Arg] = {
     "condition": Arg(Check(Text(max_len=200), _one_line, "one line of at most 200 characters"),
                      "the experimental condition (default: session.condition)"),
     "notes": Arg(Text(max_len=10_000), "free notes, at most 10,000 characters (default: session.notes)"),
+    "behaviour": Arg(Check(Text(max_len=100, non_empty=True), str.isidentifier, "a [[behaviour]] name"),
+                     "closedloop: the behaviour (default: tracking.behaviour, else the first)"),
     "ms": Arg(Num(0, STALL_MAX_MS), "stall length (ms)", default=100.0),
     "frame": Arg(_INT63, "stall the first slot shown from this frame on (default: the next)"),
 }
@@ -91,8 +93,8 @@ ARGS: dict[str, Arg] = {
 #: command -> its arguments (names in :data:`ARGS`); ``status`` is answered by the server
 COMMANDS: dict[str, tuple[str, ...]] = {
     "status": (),
-    "start": ("mode", "seed", "trial", "seconds", "path", "subject", "condition", "notes"),
-    "mode": ("mode", "seed", "trial"),
+    "start": ("mode", "seed", "trial", "seconds", "path", "subject", "condition", "notes", "behaviour"),
+    "mode": ("mode", "seed", "trial", "behaviour"),
     "stall": ("ms", "frame"),
     "stop": (),
     "shutdown": (),

@@ -16,10 +16,13 @@ documented example is ``docs/example-rig.toml``.
 from __future__ import annotations
 
 import dataclasses
+import re
 import sys
 from pathlib import Path
 from typing import Any
 
+from controller import config_tracking
+from controller.config_tracking import DEFAULT_BEHAVIOURS, BehaviourConfig, TrackingConfig  # noqa: F401
 from controller.records import MODE_LABELS
 from vpigeon.errors import ConfigError
 from vpigeon.values import Check, Flag, Invalid, Num, OneOf, Seq, Text, shown
@@ -148,14 +151,30 @@ class RigConfig:
     control: ControlConfig = ControlConfig()
     calibration: CalibrationConfig = CalibrationConfig()
     report: ReportConfig = ReportConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    behaviours: tuple = DEFAULT_BEHAVIOURS  # BehaviourConfig, from the [[behaviour]] tables
     source: str = "<defaults>"
 
+    def behaviour_index(self, name: str | None) -> int:
+        """Index of the behaviour called ``name`` (None or "": ``tracking.behaviour``, else the first)."""
+        name = name or self.tracking.behaviour or self.behaviours[0].name
+        for i, b in enumerate(self.behaviours):
+            if b.name == name:
+                return i
+        raise ConfigError(f"{self.source}: no behaviour {name!r} (known: "
+                          f"{', '.join(b.name for b in self.behaviours)})",
+                          hint="name one of the [[behaviour]] tables of the rig config")
+
     def as_dict(self) -> dict:
-        """JSON-ready resolved config (for the session metadata)."""
-        return _jsonable(dataclasses.asdict(self))
+        """JSON-ready resolved config (for the session metadata); behaviours under ``behaviour``."""
+        out = _jsonable(dataclasses.asdict(self))
+        keys = config_tracking.BEHAVIOUR_KEYS
+        out["behaviour"] = [{k: v for k, v in b.items() if k in ("name", "kind", *keys[b["kind"]])}
+                            for b in out.pop("behaviours")]
+        return out
 
 
-_SECTIONS = {f.name: f.type for f in dataclasses.fields(RigConfig) if f.name != "source"}
+_SECTIONS = {f.name: f.type for f in dataclasses.fields(RigConfig) if f.name not in ("source", "behaviours")}
 _MM = Num(-1e5, 1e5)  # +-100 m: any arena coordinate
 #: key -> its rule (vpigeon.values); a key not listed gets the rule of its default's type
 #: (finite number, integer, true/false, string, list of finite numbers). A new key is one line.
@@ -204,6 +223,7 @@ RULES = {
     "realtime.switch_interval_us": Num(50, 100_000, integer=True),
     "realtime.fifo_priority": Num(0, 99, integer=True),
     "realtime.cpu": Num(-1, 4095, integer=True),
+    **config_tracking.RULES,
 }
 _PATH = Text(4096)
 
@@ -232,8 +252,9 @@ def from_dict(table: dict, base_dir: str | Path = ".", source: str = "<dict>") -
     """Validate a parsed TOML table; relative paths resolve against ``base_dir``."""
     base_dir = Path(base_dir)
     for name in table:
-        if name not in _SECTIONS:
-            raise ConfigError(f"{source}: unknown section [{name}] (known: {', '.join(_SECTIONS)})")
+        if name not in _SECTIONS and name != "behaviour":
+            raise ConfigError(f"{source}: unknown section [{name}] (known: {', '.join(_SECTIONS)}, "
+                              "[[behaviour]])")
     sections = {}
     for name, cls in _SECTIONS.items():
         raw = table.get(name, {})
@@ -243,7 +264,9 @@ def from_dict(table: dict, base_dir: str | Path = ".", source: str = "<dict>") -
                                   base_dir, source)
     sections["loop"] = _resolve_loop(sections["loop"], sections["display"])
     _check_loop(sections["loop"], source)
-    return RigConfig(**sections, source=source)
+    behaviours = config_tracking.behaviours_from(table.get("behaviour"), source, _section)
+    config_tracking.check_tracking(sections["tracking"], behaviours, source)
+    return RigConfig(**sections, behaviours=behaviours, source=source)
 
 
 #: ``loop.render_ahead = -1`` (auto) by display target: offscreen, present only draws the patch, so
@@ -288,7 +311,7 @@ def _section(name: str, cls: type, raw: dict, base_dir: Path, source: str):
 def _convert(key: str, field: dataclasses.Field, value: Any, base_dir: Path, source: str):
     default = field.default if field.default is not dataclasses.MISSING else None
     is_path = "Path" in str(field.type)
-    rule = _PATH if is_path else RULES.get(key) or _type_rule(default)
+    rule = _PATH if is_path else RULES.get(re.sub(r"\[\d+\]", "", key)) or _type_rule(default)  # behaviour[2].x
     try:
         out = rule(value)
     except Invalid as exc:

@@ -24,8 +24,8 @@ from controller.clock import MonotonicClock, VsyncClock
 from controller.config import RigConfig
 from controller.control import ControlServer
 from controller.loop import RigLoop
-from controller.parts import (ModelShape, apply_calibration, close_on_window_close, open_content,
-                              open_device, open_target)
+from controller.parts import (ModelShape, apply_calibration, close_on_window_close, head_camera_factory,
+                              live_track, open_content, open_device, open_target, open_tracker)
 from controller.realtime import enter_realtime, leave_realtime
 from controller.sdnotify import SdNotifier
 from controller.session_factory import SessionFactory
@@ -53,8 +53,8 @@ class Rig:
 def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_model=None) -> Rig:
     """Open the parts in the order of the real-time layout (``vpigeon run`` and ``vpigeon bench``).
 
-    The content process first (it starts before any GL context or device thread
-    exists), then the render target (llvmpipe starts its threads here), the
+    The tracker process (closed loop) and the content process first (they start
+    before any GL context or device thread exists), then the render target (llvmpipe starts its threads here), the
     calibration, the sync device. ``parts`` collects what was opened, in order,
     so the caller closes it even when a later part fails; ``wrap_model`` wraps
     an in-process model (benchmark probes).
@@ -64,7 +64,11 @@ def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_mode
     period_ns = int(1e9 / cfg.display.refresh_hz)
     clock = (VsyncClock(lead_ns=3 * period_ns // 4, spin_ns=spin_ns) if cfg.display.target == "window"
              else MonotonicClock(spin_ns))
-    model, content = open_content(cfg, clock)
+    camera = head_camera_factory(cfg)  # checked before anything starts
+    tracker = open_tracker(cfg)  # before the content process, which maps its sample buffer
+    if tracker is not None:
+        parts.append(tracker)
+    model, content = open_content(cfg, clock, tracker)
     if content is not None:
         parts.append(content)
     if wrap_model is not None and not isinstance(model, ModelShape):  # the model is in this process
@@ -74,7 +78,9 @@ def open_rig(cfg: RigConfig, notifier=None, parts: list | None = None, wrap_mode
     calibration = apply_calibration(cfg, target)
     device = open_device(cfg)
     parts.append(device)
-    factory = SessionFactory(cfg, model, device, calibration, content=content)
+    factory = SessionFactory(cfg, model, device, calibration, content=content,
+                             track=live_track(cfg, tracker, clock), tracker=tracker,
+                             camera=camera)
     if content is not None and getattr(content, "engine_factory", True) is None:
         content.engine_factory = factory.engine  # inline content: engines built here
     loop = RigLoop(clock, target, device, factory, factory.resolve_mode, notifier)
@@ -132,6 +138,7 @@ class Daemon:
         self.exit_code = 0
         self._reported = 0
         self.verdicts: list[str] = []  # one verdict line per session that ended
+        self._tracker_reported = False
 
     def _open(self) -> None:
         cfg = self.cfg
@@ -217,6 +224,16 @@ class Daemon:
             if warning:
                 logger.warning("%s", warning)
             self._report_ended_sessions()
+            self._check_tracker()
+
+    def _check_tracker(self) -> None:
+        """Say once when the tracker process has ended (closed-loop slots then fall back to the gait)."""
+        tracker = getattr(self.factory, "tracker", None)
+        if tracker is None or self._tracker_reported or tracker.alive():
+            return
+        self._tracker_reported = True
+        logger.error("the tracker process for %s ended (exit %s); closed-loop slots fall back to the "
+                     "open-loop gait; restart the daemon", tracker.url, tracker.proc.poll())
 
     def _report_ended_sessions(self) -> None:
         """Log the verdict line of each session that ended since the last call (off the loop thread)."""

@@ -86,12 +86,22 @@ class SessionFactory:
         (:class:`controller.content_proc.ContentProcess` or
         :class:`controller.content_ring.InlineContent`); ``model`` then only
         needs ``fps`` and ``order``. None runs the serial loop on an engine.
+    track : LiveTrack or LoggedTrack, optional
+        The tracking input of closed-loop mode for engines built here (the content
+        process builds its own); None: closed-loop mode only if ``tracking_ready``.
+    tracker : TrackerProcess, optional
+        Its counters go into each session's metadata at the end.
+    camera : callable, optional
+        ``camera() -> HeadCamera`` for each engine (``tracking.head_perspective``;
+        :func:`controller.parts.head_camera_factory`).
     """
 
     def __init__(self, cfg: RigConfig, model, device, calibration: dict | None = None,
-                 with_log: bool = True, extra_meta: dict | None = None, content=None):
+                 with_log: bool = True, extra_meta: dict | None = None, content=None, track=None,
+                 tracker=None, camera=None):
         self.cfg, self.model, self.device = cfg, model, device
         self.content = content
+        self.track, self.tracker, self.camera = track, tracker, camera
         self.calibration = calibration or {}
         self.with_log = with_log
         self.extra_meta = extra_meta or {}
@@ -102,12 +112,16 @@ class SessionFactory:
     def resolve_mode(self, args: dict):
         """``(mode, seed, trial)`` from a start/mode request, validated.
 
+        A closed-loop request's behaviour is resolved too and written back into
+        ``args["behaviour"]`` (its name; the default when the request named none).
         Raises only :class:`VPigeonError` subclasses: ``CommandError`` for a bad
         mode or seed, ``ConfigError`` for a missing or mismatched trial, the
         trial loader's ``DataFormatError`` for an unreadable trial file.
         """
         mode = check_arg("mode", "mode", args.get("mode", self.cfg.session.mode))
         seed = check_arg("mode", "seed", args.get("seed", self.cfg.session.seed))
+        if mode == Mode.CLOSEDLOOP.label:
+            args["behaviour"] = self.resolve_behaviour(args)
         trial = None
         if mode == "playback":
             path = args.get("trial") or self.cfg.session.trial
@@ -121,10 +135,23 @@ class SessionFactory:
                                   f"--fps {self.model_fps:g}`")
         return mode, seed, trial
 
+    def resolve_behaviour(self, args: dict) -> str | None:
+        """The behaviour name of a closed-loop request (validated; None outside closed-loop mode)."""
+        if args.get("mode", self.cfg.session.mode) != Mode.CLOSEDLOOP.label:
+            return None
+        if not self.cfg.tracking.url and self.track is None:
+            raise ConfigError("closedloop mode needs a tracking input (tracking.url in the rig config)",
+                              hint="set [tracking] url = \"lsl://STREAM\" (or sim://circle to try it)")
+        cfg = self.cfg
+        return cfg.behaviours[cfg.behaviour_index(args.get("behaviour"))].name
+
     def engine(self) -> ContentEngine:
+        from controller.behaviours import make_behaviours
         arena = Arena(self.cfg.arena, self.model_fps)
         return ContentEngine(self.model, self.order, arena, self.model_fps,
-                             self.cfg.display.refresh_hz)
+                             self.cfg.display.refresh_hz, make_behaviours(self.cfg.behaviours, self.model_fps),
+                             self.track, self.cfg.tracking.prefetch_frames,
+                             self.camera() if self.camera is not None else None)
 
     def __call__(self, args: dict, now_ns: int) -> SessionRun:
         mode, seed, trial = self.resolve_mode(args)
@@ -134,22 +161,33 @@ class SessionFactory:
         ring = FrameRing(cfg.loop.ring_records)
         seconds = args.get("seconds")
         stop_at = int(round(float(seconds) * cfg.display.refresh_hz)) if seconds else None
+        behaviour = self.resolve_behaviour(args)
         run = SessionRun(ring=ring, schedule=schedule, stop_at=stop_at, mode=Mode.parse(mode).label,
-                         start_args=dict(args))
+                         start_args=dict(args), closedloop_render_ahead=cfg.tracking.render_ahead)
         if self.content is not None and cfg.loop.render_ahead > 0:
-            self.content.start(mode, seed, trial)
+            self.content.start(mode, seed, trial, behaviour)
             run.content, run.render_ahead = self.content, cfg.loop.render_ahead
         else:
             run.engine = self.engine()
-            run.engine.set_mode(mode, seed, trial)
+            run.engine.set_mode(mode, seed, trial, behaviour)
+        if self.tracker is not None:
+            run.end_meta["tracking_counters"] = self.tracker.counters
         if self.with_log:
             run.log = self._open_log(args, mode, seed, schedule, ring, labels)
             run.info["path"] = str(run.log.path)
             run.log.event("session_start", 0, {"mode": mode, "seed": seed, **labels})
             run.log.event("mode", 0, {"mode": mode, "seed": seed, "trial": args.get("trial")
                                       or (str(cfg.session.trial) if mode == "playback" else None),
-                                      "model_step": 0})
+                                      "model_step": 0, "behaviour": behaviour})
         return run
+
+    def _tracking_meta(self) -> dict:
+        """The tracking input of the session (stream, calibration transform), when there is one."""
+        tracker = self.tracker
+        if tracker is None:
+            return {}
+        return {"tracking": {"url": tracker.url, "stream": tracker.info, "transform": tracker.transform,
+                             "behaviours": [b.name for b in self.cfg.behaviours]}}
 
     def _display_latency_ms(self) -> float:
         """Expected present-to-photodiode delay: the config's, else the calibration's, else 0."""
@@ -161,7 +199,8 @@ class SessionFactory:
         path = session_file(self.cfg.session.log_dir, args.get("path"), f"session-{stamp}.sqlite")
         meta = {**self._base_meta(), **labels, "seed": seed, "mode": mode,
                 "started_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-                "t0_ns": schedule.t0_ns, "period_ns": schedule.period_ns, **self.extra_meta}
+                "t0_ns": schedule.t0_ns, "period_ns": schedule.period_ns, **self._tracking_meta(),
+                **self.extra_meta}
         try:
             return ObservedSessionLog(path, ring, meta, self.cfg.session.flush_interval_s,
                                       sync_source=self.device,

@@ -78,3 +78,9 @@ class OutputPathError(VPigeonError):
     """An output file or folder cannot be written (names the path; raised before any work)."""
 
     default_hint = "choose a path in a folder you can write to (missing folders are created)"
+
+
+class TrackingError(VPigeonError):
+    """The motion-capture tracking input cannot be opened or delivers unusable data (names the URL)."""
+
+    default_hint = "check tracking.url in the rig config and that the mocap stream is running"
