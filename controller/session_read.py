@@ -75,7 +75,7 @@ def read_tracking(path) -> dict[str, np.ndarray]:
         int64 and of ``TRACK_FLOAT_COLUMNS`` ``(n,)`` float64; ``track_int (n, 6)`` and
         ``track_float (n, 10)`` (the same, as the record arrays).
     """
-    db = connect(path)
+    db = connect(path, read_only=True)
     try:
         has = db.execute("SELECT name FROM sqlite_master WHERE type='table' AND name='tracking'").fetchone()
         rows = (db.execute(f"SELECT frame_id, {', '.join(TRACKING_COLUMNS)} FROM tracking ORDER BY frame_id")

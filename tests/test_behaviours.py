@@ -15,7 +15,7 @@ from controller import config
 from controller.records import TCOL_FREEZE, TCOL_POSE, TCOL_SPEED, TCOL_STATE, TrackState
 from controller.runtime_model import RuntimeModel
 from controller.session_factory import SessionFactory
-from tracking_helpers import PathTrack
+from helpers.tracking import PathTrack
 from vpigeon.errors import ConfigError
 
 FPS = 120.0
@@ -155,7 +155,7 @@ def test_prefetched_model_frames_give_the_same_closed_loop(model):
 
 @pytest.mark.parametrize("table, words", [
     ([{"name": "x", "kind": "orient", "distance_mm": 3.0}], "not used by kind 'orient'"),
-    ([{"name": "x", "kind": "sing"}], "behaviour[0].kind has an invalid value"),
+    ([{"name": "x", "kind": "sing"}], "behaviour[0].kind must be one of orient, approach, follow, avoid"),
     ([{"name": "x", "kind": "approach", "max_speed_scale": -1.0}], "behaviour[0].max_speed_scale"),
     ([{"name": "x", "kind": "avoid", "react": "faint"}], "behaviour[0].react"),
     ([{"name": "x", "kind": "orient"}, {"name": "x", "kind": "approach"}], "a second behaviour called 'x'"),

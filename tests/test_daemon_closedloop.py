@@ -16,8 +16,8 @@ from controller.cli_session import export_csv, export_npz
 from controller.control import request
 from controller.replay import replay
 from controller.session_read import read_events, summarize
-from test_daemon_helpers import (require_egl, rig_bundle, start_daemon, stop_daemon, wait_frames,  # noqa: F401
-                                 wait_socket, write_config)
+from conftest import require_egl
+from helpers.daemon import start_daemon, stop_daemon, wait_frames, wait_socket, write_config
 
 YAW_DEG, OFFSET_MM = 30.0, np.array([500.0, -200.0, 0.0])
 CENTER_MM = (-450.0, 0.0)  # the live bird walks on the viewing side of the glass (x < 0)
@@ -75,7 +75,7 @@ def test_calibrate_then_run_closed_loop_log_replay_and_export(rig, capsys):
         wait_socket(sock, proc)
         assert request(sock, "start", mode="generate", seed=7)["ok"]
         wait_frames(sock, 60)
-        assert ctl_main(["ctl", "--socket", str(sock), "mode", "closedloop", "--behaviour", "approach"]) == 0
+        assert ctl_main(["ctl", "--json", "--socket", str(sock), "mode", "closedloop", "--behaviour", "approach"]) == 0
         reply = json.loads(capsys.readouterr().out)
         assert reply["behaviour"] == "approach"
         st = wait_frames(sock, reply["frame"] + 240)

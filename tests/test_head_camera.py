@@ -11,8 +11,8 @@ from calibration.geometry import (DisplayGeometry, eye_position_mm, off_axis_cam
                                   screen_axes, screen_corners_mm)
 from controller.records import TCOL_EYE, TCOL_STATE, TrackState
 from controller.tracking.head_camera import HeadCamera
-from test_loop_helpers import RingTarget
-from tracking_helpers import make_closedloop_rig
+from helpers.loop import RingTarget
+from helpers.tracking import make_closedloop_rig
 
 GEOM = DisplayGeometry(screen_size_mm=(520.0, 290.0), resolution_px=(1280, 720), viewing_distance_mm=400.0,
                        screen_center_mm=(0.0, 0.0, 200.0))

@@ -7,8 +7,8 @@ import pytest
 
 from controller.records import (COL_DROPPED, COL_PRESENTED, COL_RENDER_START, COL_SCHEDULED, TCOL_READ,
                                 TCOL_RECEIVE, TCOL_SEQ, TCOL_STATE, TRACK_FLOAT_COLUMNS, Mode, TrackState)
-from test_loop_helpers import ring_rows
-from tracking_helpers import LOST_AFTER_NS, make_closedloop_rig
+from helpers.loop import ring_rows
+from helpers.tracking import LOST_AFTER_NS, make_closedloop_rig
 
 PERIOD_NS = 8_333_333
 
@@ -100,7 +100,7 @@ def test_bad_closed_loop_requests_are_refused_and_the_session_goes_on(args, word
 
 
 def test_closed_loop_without_a_tracking_input_is_refused():
-    from test_loop_helpers import make_pipelined_rig
+    from helpers.loop import make_pipelined_rig
     loop, runs, *_ = make_pipelined_rig()
     replies = []
     loop.submit("start", {"seconds": 0.1, "mode": "generate"})
@@ -115,7 +115,7 @@ def test_logged_tracking_records_regenerate_the_session_exactly():
     from controller import config
     from controller.session_factory import SessionFactory
     from controller.tracking.live import LoggedTrack
-    from test_loop_helpers import WalkModel
+    from helpers.loop import WalkModel
     run, ti, tf, replies, _ = _run(seconds=2.0, pause=(60, 140),
                                    commands=[(100, "mode", {"mode": "closedloop", "behaviour": "follow"})])
     times, flags, pose, pos = ring_rows(run)
@@ -195,8 +195,8 @@ def test_the_serial_loop_runs_closed_loop_too_reading_the_sample_at_its_wake_up(
     from controller.loop import RigLoop
     from controller.session_factory import SessionFactory
     from controller.tracking.live import LiveTrack
-    from test_loop_helpers import RecordingDevice, RecordingTarget, WalkModel
-    from tracking_helpers import ScheduledBuffer
+    from helpers.loop import RecordingDevice, RecordingTarget, WalkModel
+    from helpers.tracking import ScheduledBuffer
     cfg = config.from_dict({"loop": {"render_ahead": 0}, "tracking": {"url": "sim://circle"}})
     clock = FakeClock()
     track = LiveTrack(ScheduledBuffer("sim://circle?rate_hz=200", clock, clock.t_ns), LOST_AFTER_NS, clock)

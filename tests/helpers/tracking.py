@@ -19,7 +19,7 @@ from controller.tracking.buffer import SampleBuffer, buffer_nbytes
 from controller.tracking.poses import RigidTransform
 from controller.tracking.screen import SampleScreen
 from controller.tracking.sim import SimSource
-from test_loop_helpers import RecordingDevice, RingTarget, WalkModel
+from helpers.loop import RecordingDevice, RingTarget, WalkModel
 
 LOST_AFTER_NS = 250_000_000
 
