@@ -177,7 +177,8 @@ def test_queued_pulses_start_10us_after_the_previous(device):
     assert len(acks) == 5 and errors and errors[0].code == m.ErrorCode.BUSY
     assert [b.t_us - a.t_us for a, b in zip(acks, acks[1:])] == [5010] * 4
     rises = [c for c, level in device.wait_edges(10) if level == 1]
-    assert [b - a for a, b in zip(rises, rises[1:])] == pytest.approx([5010 * CYCLES_PER_US] * 4, abs=1)
+    # the ACK times above are exact; a simulated edge lags by up to one instruction (EDGE_JITTER_CYCLES)
+    assert [b - a for a, b in zip(rises, rises[1:])] == pytest.approx([5010 * CYCLES_PER_US] * 4, abs=EDGE_JITTER_CYCLES)
 
 
 def test_photodiode_input_capture_and_stop(device):

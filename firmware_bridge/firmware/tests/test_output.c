@@ -240,9 +240,38 @@ static void test_busy_refusals_are_not_rate_limited(void)
     for (uint32_t i = 0; i < 8; i++)
         send_pulse(&td, 200 + i, 5000);
     td_run(&td, 1000, 10);
-    CHECK_EQ(td_count(&td, MSG_ACK), 5);
+    CHECK_EQ(td_count(&td, MSG_ACK), 1); /* the active pulse's edge happened; four are queued */
     CHECK_EQ(td_count(&td, MSG_ERROR), 3); /* frames 205, 206, 207: each its own BUSY */
     CHECK_EQ(td.fw.n.errors_suppressed, 0u);
+    td_run(&td, 30000, 10);
+    CHECK_EQ(td_count(&td, MSG_ACK), 5); /* each ACK once its leading edge happened */
+    td_stop(&td);
+}
+
+/* The ACK follows its leading edge (firmware 0.2.1): none before the edge,
+ * and none for a pulse the safe state cancels first (STOP here; a host
+ * timeout or a reset likewise), so every ACK names an edge that happened. */
+static void test_ack_follows_its_edge(void)
+{
+    testdev_t td;
+    td_start(&td, 0u, -1);
+    send_pulse(&td, 1, 500);
+    send_pulse(&td, 2, 500); /* queued: 10 us after the first ends */
+    td_run(&td, 10, 1);      /* the first edge is 20 us after the PULSE */
+    CHECK_EQ(td_count(&td, MSG_ACK), 0);
+    td_run(&td, 20, 1);
+    CHECK_EQ(td_count(&td, MSG_ACK), 1);
+    td_send(&td, MSG_STOP, 0, 0); /* before the second pulse's leading edge */
+    td_run(&td, 2000, 10);
+    CHECK_EQ(td_count(&td, MSG_ACK), 1);
+    int at = 0;
+    const reply_t *ack = td_find(&td, MSG_ACK, &at);
+    uint32_t t[8];
+    uint8_t l[8];
+    CHECK_EQ(td_edges(&td, t, l, 8), 2); /* the first's leading edge, the STOP's fall */
+    if (ack)
+        CHECK(le_get_u32(ack->body) == 1u && le_get_u32(ack->body + 4) == t[0]);
+    CHECK_EQ(td.fw.n.pulses, 1u);
     td_stop(&td);
 }
 
@@ -250,6 +279,7 @@ void test_output(void)
 {
     test_pulse_by_deadline();
     test_busy_refusals_are_not_rate_limited();
+    test_ack_follows_its_edge();
     test_pulse_timing(0u);
     test_pulse_timing(0xFFFFFF00u); /* the pulse straddles the 32-bit wrap */
     test_default_width_and_range();

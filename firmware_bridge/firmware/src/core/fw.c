@@ -84,16 +84,16 @@ static void fw_on_hello(fw_t *fw)
     fw_send(fw, MSG_INFO, BODY_INFO);
 }
 
-/* PULSE and PULSE_BY: schedule the frame pulse and ACK its leading edge, or
- * refuse it (ERROR, one per pulse). PULSE_BY carries a deadline in this
- * device's clock, which the host knows only after a CONFIG since boot. */
+/* PULSE and PULSE_BY: schedule the frame pulse (its ACK follows its leading
+ * edge, fw_output.c), or refuse it (ERROR, one per pulse). PULSE_BY carries a
+ * deadline in this device's clock, which the host knows only after a CONFIG
+ * since boot. */
 static void fw_pulse(fw_t *fw, uint8_t type, uint8_t seq, uint32_t frame_id, uint32_t width,
                      const uint32_t *deadline_us)
 {
-    uint32_t start = 0;
     uint8_t err = ERR_NOT_CONFIGURED;
     if (!deadline_us || (fw->flags & STATUS_CONFIGURED))
-        err = fw_out_pulse(fw, width ? width : fw->cfg.pulse_width_us, deadline_us, &start);
+        err = fw_out_pulse(fw, frame_id, width ? width : fw->cfg.pulse_width_us, deadline_us);
     if (err) {
         if (err == ERR_LATE)
             fw->n.pulses_late++;
@@ -101,10 +101,6 @@ static void fw_pulse(fw_t *fw, uint8_t type, uint8_t seq, uint32_t frame_id, uin
         return;
     }
     fw->flags &= (uint8_t)~STATUS_STOPPED;
-    uint8_t *b = fw_body(fw);
-    le_put_u32(b, frame_id);
-    le_put_u32(b + 4, start);
-    fw_send(fw, MSG_ACK, BODY_ACK);
 }
 
 static void fw_on_pulse(fw_t *fw, const uint8_t *body, uint8_t seq)

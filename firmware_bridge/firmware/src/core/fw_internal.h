@@ -39,10 +39,12 @@ void fw_send_refusal(fw_t *fw, uint8_t code, uint8_t ref_type, uint8_t ref_seq);
 /* fw_output.c */
 void fw_out_account(fw_t *fw);
 void fw_out_safe(fw_t *fw);
-/* Schedule a frame pulse; returns 0 and fills *start_us, or an ERR_ code.
+/* Schedule the pulse of frame_id; returns 0, or an ERR_ code (nothing scheduled).
  * With deadline_us non-null the leading edge must start by *deadline_us
- * (device time), else ERR_LATE and nothing is scheduled. */
-uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, const uint32_t *deadline_us, uint32_t *start_us);
+ * (device time), else ERR_LATE. Its ACK is sent when the leading edge has
+ * happened (fw_out_account), so a reset, STOP or host timeout in between
+ * cancels the pulse and its ACK together. */
+uint8_t fw_out_pulse(fw_t *fw, uint32_t frame_id, uint32_t width_us, const uint32_t *deadline_us);
 void fw_out_barcode_poll(fw_t *fw);
 
 #endif

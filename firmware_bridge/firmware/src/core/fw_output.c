@@ -1,8 +1,10 @@
 /* fw_output.c - sync output scheduling: frame pulses (queue depth 4 behind
  * the active one, 10 us gap), barcodes between pulses, the safe state, and
- * accounting of the edges the board has produced (PROTOCOL.md sections 1, 4, 5). */
+ * accounting of the edges the board has produced (PROTOCOL.md sections 1, 4, 5).
+ * A frame pulse's ACK goes out when the board has produced its leading edge. */
 #include "barcode.h"
 #include "fw_internal.h"
+#include "le.h"
 
 /* Push one edge; returns the time the board scheduled it at. */
 static uint32_t fw_out_push(fw_t *fw, uint32_t t_us, uint8_t active, uint8_t kind)
@@ -14,12 +16,27 @@ static uint32_t fw_out_push(fw_t *fw, uint32_t t_us, uint8_t active, uint8_t kin
     return t_us;
 }
 
+/* The leading edge of the oldest scheduled pulse happened: ACK it. */
+static void fw_out_ack(fw_t *fw)
+{
+    if (!fw->ack_count)
+        return;
+    uint8_t *b = fw_body(fw);
+    le_put_u32(b, fw->ack_frame[fw->ack_head]);
+    le_put_u32(b + 4, fw->ack_t_us[fw->ack_head]);
+    fw->ack_head = (uint8_t)((fw->ack_head + 1u) % FW_ACK_RING);
+    fw->ack_count--;
+    fw_send(fw, MSG_ACK, BODY_ACK);
+}
+
 static void fw_out_count(fw_t *fw, uint32_t done)
 {
     while (fw->out_done != done) {
         uint8_t kind = fw->edge_kind[fw->out_done % HAL_OUT_DEPTH];
-        if (kind == EDGE_FRAME_LEAD)
+        if (kind == EDGE_FRAME_LEAD) {
             fw->n.pulses++;
+            fw_out_ack(fw);
+        }
         else if (kind == EDGE_FRAME_TRAIL && fw->frames_outstanding)
             fw->frames_outstanding--;
         else if (kind == EDGE_BARCODE_LAST)
@@ -37,6 +54,7 @@ void fw_out_safe(fw_t *fw)
 {
     uint32_t done = hal_out_safe(fw->cfg.polarity);
     fw_out_count(fw, done);
+    fw->ack_count = 0; /* pulses whose leading edge did not happen: no edge, no ACK */
     fw->out_pushed = done;
     fw->frames_outstanding = 0;
     fw->barcode_active = 0;
@@ -55,13 +73,13 @@ static uint32_t fw_out_earliest(fw_t *fw)
     return start;
 }
 
-uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, const uint32_t *deadline_us, uint32_t *start_us)
+uint8_t fw_out_pulse(fw_t *fw, uint32_t frame_id, uint32_t width_us, const uint32_t *deadline_us)
 {
     if (width_us < FW_PULSE_MIN_US || width_us > FW_PULSE_MAX_US)
         return ERR_BAD_ARG;
     fw_out_account(fw);
     uint8_t outstanding = (uint8_t)(fw->frames_outstanding + fw->barcode_active);
-    if (outstanding > FW_PULSE_QUEUE || hal_out_free() < 2)
+    if (outstanding > FW_PULSE_QUEUE || fw->ack_count >= FW_ACK_RING || hal_out_free() < 2)
         return ERR_BUSY;
     uint32_t earliest = fw_out_earliest(fw);
     if (deadline_us && fw_tdiff(earliest, *deadline_us) > 0)
@@ -69,7 +87,10 @@ uint8_t fw_out_pulse(fw_t *fw, uint32_t width_us, const uint32_t *deadline_us, u
     uint32_t start = fw_out_push(fw, earliest, 1, EDGE_FRAME_LEAD);
     fw_out_push(fw, start + width_us, 0, EDGE_FRAME_TRAIL);
     fw->frames_outstanding++;
-    *start_us = start;
+    uint8_t i = (uint8_t)((fw->ack_head + fw->ack_count) % FW_ACK_RING);
+    fw->ack_frame[i] = frame_id;
+    fw->ack_t_us[i] = start;
+    fw->ack_count++;
     return 0;
 }
 

@@ -6,6 +6,10 @@
  * SIGUSR1 is the reset button: the device reboots with the pty open (clock
  * restarted unless --monotonic-clock, configuration and queues lost, output
  * idle), like a board whose USB bridge stays enumerated across an MCU reset.
+ * What the board did before the press stands: the main loop first catches up
+ * with the edges due by then (and sends their ACKs), as a board's main loop,
+ * which never sleeps past an edge, would have; pulses still to come are lost
+ * with their ACKs. SIGTERM (power off) ends the same way.
  *
  * Options:
  *   --photodiode-latency-us N  simulated display: photodiode edge N us after
@@ -23,6 +27,7 @@
  */
 #define _XOPEN_SOURCE 700
 #define _DEFAULT_SOURCE
+#define _GNU_SOURCE /* ppoll */
 
 #include <errno.h>
 #include <fcntl.h>
@@ -140,20 +145,32 @@ static void pump_tx(int fd)
     }
 }
 
-static int poll_timeout_ms(void)
+/* Until the next scheduled edge or photodiode event (at most 5 ms), to the
+ * microsecond, so that an edge's ACK leaves when the edge happens. */
+static struct timespec poll_timeout(void)
 {
     uint32_t t;
-    if (!sim_next_event_us(&t))
-        return 5;
-    int32_t dt = (int32_t)(t - hal_now_us());
-    if (dt <= 0)
-        return 0;
-    return dt < 5000 ? (dt + 999) / 1000 : 5;
+    int32_t dt = 5000;
+    if (sim_next_event_us(&t)) {
+        dt = (int32_t)(t - hal_now_us());
+        dt = dt < 0 ? 0 : dt > 5000 ? 5000 : dt;
+    }
+    struct timespec ts = {0, (long)dt * 1000L};
+    return ts;
+}
+
+/* The main loop's pass at the instant of a reset or power-off: edges due by
+ * now are accounted (ACKed) and the replies written, before the state goes. */
+static void catch_up(int fd, fw_t *fw)
+{
+    fw_poll(fw);
+    pump_tx(fd);
 }
 
 /* The reset button (SIGUSR1): output idle, then power-on state. */
-static void reboot(fw_t *fw, const sim_params_t *p)
+static void reboot(int fd, fw_t *fw, const sim_params_t *p)
 {
+    catch_up(fd, fw);
     hal_out_safe(fw->cfg.polarity);
     if (!g_monotonic_clock)
         g_boot_us = monotonic_us();
@@ -167,10 +184,11 @@ static void serve(int fd, fw_t *fw, const sim_params_t *p)
     while (!g_stop) {
         if (g_reset) {
             g_reset = 0;
-            reboot(fw, p);
+            reboot(fd, fw, p);
         }
         struct pollfd pfd = {fd, POLLIN, 0};
-        int r = poll(&pfd, 1, poll_timeout_ms());
+        struct timespec timeout = poll_timeout();
+        int r = ppoll(&pfd, 1, &timeout, 0);
         if (r > 0 && (pfd.revents & POLLIN)) {
             ssize_t n = read(fd, buf, sizeof buf);
             if (n > 0)
@@ -208,6 +226,7 @@ int main(int argc, char **argv)
     printf("%s\n", path);
     fflush(stdout);
     serve(fd, &fw, &p);
+    catch_up(fd, &fw);
     hal_out_safe(fw.cfg.polarity);
     if (p.edge_log)
         fclose(p.edge_log);
