@@ -27,6 +27,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "simavr": ("benchmarks.bridge_simavr", "sync-device round trips in simulated time under simavr"),
     "render": ("benchmarks.render_speed", "headless render time per frame"),
     "timing": ("benchmarks.timing_targets", "the timing targets kept out of the tests (clock, flush, simavr, stall)"),
+    "soak": ("benchmarks.soak", "the daemon through a storm of sync-device faults (unplug, corrupt, hang, reboot)"),
 }
 #: benchmark -> {option: "file" | "dir"}: the output paths checked before it runs
 OUTPUTS: dict[str, dict[str, str]] = {
@@ -34,6 +35,7 @@ OUTPUTS: dict[str, dict[str, str]] = {
     "model": {"--json": "file"},
     "train": {"--json": "file"},
     "render": {"--json": "file"},
+    "soak": {"--json": "file", "--out": "dir"},
 }
 
 

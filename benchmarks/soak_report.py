@@ -1,0 +1,224 @@
+"""The soak's accounting: the session log (read-only, after kill -9) against the host builds' edge logs.
+
+:func:`account` joins every rising edge on the wire (each plug-in's own edge
+log, CLOCK_MONOTONIC µs) to the frame whose pulse made it: an ACKED frame's
+``device_pulse_us`` is that edge's time exactly; an edge no ACKED frame
+names belongs to the latest frame whose pulse was written before it
+(``pulse_ns``). :func:`detection` finds, per fault, the daemon's first link
+event after it. :func:`integrity` is ``PRAGMA integrity_check`` on the
+killed session, read-only.
+"""
+
+from __future__ import annotations
+
+import collections
+import sqlite3
+import urllib.parse
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.bridge_edge import _edge_host_ns
+from firmware_bridge.pulses import PulseStatus
+
+#: the link event each fault should raise (corruption: none; its frames are resolved one by one)
+EXPECTED_EVENT = {"unplug": "device_disconnect", "hang": "device_timeout", "reboot": "device_reboot"}
+LINK_EVENTS = ("device_connect", "device_disconnect", "device_timeout", "device_reboot")
+#: statuses a presented frame may end with (SENT is still open, NONE was never asked)
+UNRESOLVED = (PulseStatus.SENT, PulseStatus.NONE)
+#: frames presented this close to the last logged one are the kill -9 tail (their outcome may not be joined)
+TAIL_NS = 1_500_000_000
+DETECTION_TARGET_MS = 500.0
+
+
+def integrity(path: Path) -> dict:
+    """``PRAGMA integrity_check`` and a frame count, read-only (the -wal of a killed writer is read, kept)."""
+    wal = Path(str(path) + "-wal")
+    uri = f"file:{urllib.parse.quote(str(Path(path).resolve()))}?mode=ro"
+    wal_bytes_before = wal.stat().st_size if wal.exists() else None
+    db = sqlite3.connect(uri, uri=True)
+    try:
+        check = [r[0] for r in db.execute("PRAGMA integrity_check")]
+        frames = db.execute("SELECT count(*) FROM frames").fetchone()[0]
+    finally:
+        db.close()
+    return {"integrity_check": check[0] if len(check) == 1 else check, "frames_readable": int(frames),
+            "wal_bytes": wal_bytes_before,
+            "wal_unchanged": (wal.stat().st_size if wal.exists() else None) == wal_bytes_before}
+
+
+def read_edges(instances: list[dict]) -> list[tuple[int, int, int]]:
+    """Rising edges of every plug-in: ``(edge_us32, host_ns, instance)``, in time order."""
+    out = []
+    for inst in instances:
+        path = Path(inst["edges"])
+        if not path.exists():
+            continue
+        for line in path.read_text().split():
+            t, level = line.split(",")
+            if level == "1":
+                out.append((int(t), _edge_host_ns(int(t), inst["plugged_ns"]), inst["index"]))
+    out.sort(key=lambda e: e[1])
+    return out
+
+
+def _nearest_fault(faults: list[dict], t_ns: int) -> dict | None:
+    """The latest fault that started at or before ``t_ns`` (kind, ms since its start and end)."""
+    before = [f for f in faults if f["start_ns"] <= t_ns + 50_000_000]
+    if not before:
+        return None
+    f = before[-1]
+    return {"kind": f["kind"], "after_start_ms": round((t_ns - f["start_ns"]) / 1e6, 3),
+            "after_end_ms": round((t_ns - f["end_ns"]) / 1e6, 3)}
+
+
+def _pct_ms(values_ns) -> dict:
+    a = np.asarray(values_ns, dtype=np.float64) / 1e6
+    if a.size == 0:
+        return {"n": 0}
+    q = np.percentile(a, [50, 99, 99.9])
+    return {"n": int(a.size), "median_ms": round(float(q[0]), 4), "p99_ms": round(float(q[1]), 4),
+            "p99_9_ms": round(float(q[2]), 4), "max_ms": round(float(a.max()), 4)}
+
+
+def _status_counts(codes) -> dict:
+    c = collections.Counter(int(x) for x in codes)
+    return {PulseStatus(k).name.lower(): n for k, n in sorted(c.items())}
+
+
+def account(frames: dict, edges: list, faults: list[dict], max_pulse_delay_ms: float) -> dict:
+    """Pulses on the wire vs pulses logged, every missing pulse's reason, late pulses (module docstring)."""
+    presented = frames["dropped"] == 0
+    last_ns = int(frames["presented_ns"][presented].max()) if presented.any() else 0
+    window_end = last_ns - TAIL_NS
+    in_window = presented & (frames["presented_ns"] < window_end)
+    status = frames["pulse_status"]
+    acked = status == int(PulseStatus.ACKED)
+    by_us32 = {int(e[0]): e for e in edges}
+    matched, acked_no_edge = set(), []
+    late = {"edge_minus_present": [], "edge_minus_send": []}
+    for i in np.flatnonzero(acked):
+        e = by_us32.get(int(frames["device_pulse_us"][i]) % (1 << 32))
+        if e is None or abs(e[1] - int(frames["pulse_ns"][i])) > 1_000_000_000:
+            acked_no_edge.append(_frame_ref(frames, i, faults))
+            continue
+        matched.add(e[0])
+        late["edge_minus_present"].append(e[1] - int(frames["presented_ns"][i]))
+        late["edge_minus_send"].append(e[1] - int(frames["pulse_ns"][i]))
+    orphans = _orphan_edges([e for e in edges if e[0] not in matched], frames, faults, late)
+    limit_ns = max_pulse_delay_ms * 1e6
+    unresolved = in_window & np.isin(status, [int(s) for s in UNRESOLVED])
+    return {
+        "frames": int(len(status)), "presented": int(presented.sum()), "dropped": int((~presented).sum()),
+        "pulse_status": _status_counts(status[presented]),
+        "pulse_status_window": _status_counts(status[in_window]),
+        "tail": {"frames": int((presented & ~in_window).sum()), "seconds": TAIL_NS / 1e9,
+                 "pulse_status": _status_counts(status[presented & ~in_window])},
+        "unaccounted": int(unresolved.sum()),
+        "unaccounted_frames": frames["frame_id"][unresolved].tolist()[:50],
+        "acked": int(acked.sum()), "edges_on_wire": len(edges),
+        "edges_in_window": sum(1 for e in edges if e[1] < window_end),
+        "acked_in_window": int((acked & in_window).sum()),
+        "acked_with_edge": len(matched), "acked_without_edge": acked_no_edge,
+        "edges_without_ack": orphans, "window_end_ns": window_end,
+        "edges_without_ack_by_status": dict(collections.Counter(o["frame_status"] for o in orphans)),
+        "edges_without_ack_in_window": sum(1 for o in orphans if o["edge_host_ns"] < window_end),
+        "edge_minus_present": _pct_ms(late["edge_minus_present"]),
+        "edge_minus_send": _pct_ms(late["edge_minus_send"]),
+        "late_vs_present": sum(1 for d in late["edge_minus_present"] if d > limit_ns),
+        "late_vs_send": sum(1 for d in late["edge_minus_send"] if d > limit_ns),
+        "max_pulse_delay_ms": max_pulse_delay_ms, "ack_mapping_error": clock_error(frames),
+    }
+
+
+def _frame_ref(frames: dict, i: int, faults: list[dict]) -> dict:
+    t = int(frames["pulse_ns"][i])
+    return {"frame_id": int(frames["frame_id"][i]), "status": PulseStatus(int(frames["pulse_status"][i])).name.lower(),
+            "pulse_ns": t, "fault": _nearest_fault(faults, t)}
+
+
+#: immediate outcomes of a pulse that was not written (an edge cannot be theirs)
+NOT_WRITTEN = (PulseStatus.NONE, PulseStatus.NO_DEVICE, PulseStatus.WOULD_BLOCK, PulseStatus.CONTENDED,
+               PulseStatus.QUEUE_FULL)
+#: an edge further than this after every unACKED pulse write is not theirs
+ORPHAN_MAX_NS = 100_000_000
+
+
+def _orphan_edges(edges: list, frames: dict, faults: list[dict], late: dict) -> list[dict]:
+    """Edges no ACKED frame names: each belongs to the frame, not ACKED, whose pulse was written last before it.
+
+    An edge after the newest logged pulse write belongs to a frame the kill -9 kept out of the log.
+    """
+    logged = frames["pulse_ns"] >= 0
+    newest = int(frames["pulse_ns"][logged].max()) if logged.any() else -1
+    cand = logged & ~np.isin(frames["pulse_status"], [int(s) for s in NOT_WRITTEN + (PulseStatus.ACKED,)])
+    order = np.flatnonzero(cand)[np.argsort(frames["pulse_ns"][cand], kind="stable")]
+    times = frames["pulse_ns"][order]
+    out = []
+    for us32, host_ns, inst in edges:
+        j = int(np.searchsorted(times, host_ns, side="right")) - 1
+        ref = {"edge_us32": us32, "edge_host_ns": host_ns, "instance": inst, "fault": _nearest_fault(faults, host_ns)}
+        if host_ns > newest:
+            ref.update(frame_id=None, frame_status="not in the log (kill -9)")
+        elif j < 0 or host_ns - int(times[j]) > ORPHAN_MAX_NS:
+            ref.update(frame_id=None, frame_status="no frame")
+        else:
+            i = order[j]
+            ref.update(frame_id=int(frames["frame_id"][i]),
+                       frame_status=PulseStatus(int(frames["pulse_status"][i])).name.lower(),
+                       edge_minus_send_ms=round((host_ns - int(frames["pulse_ns"][i])) / 1e6, 4))
+            late["edge_minus_send"].append(host_ns - int(frames["pulse_ns"][i]))
+            late["edge_minus_present"].append(host_ns - int(frames["presented_ns"][i]))
+        out.append(ref)
+    return out
+
+
+def clock_error(frames: dict) -> dict:
+    """The sync client's device -> host mapping against the truth (the host build's clock is CLOCK_MONOTONIC):
+    ``device_pulse_host_ns`` minus the edge's real host time, per ACKED frame, ms."""
+    ok = (frames["pulse_status"] == int(PulseStatus.ACKED)) & (frames["device_pulse_host_ns"] >= 0)
+    idx = np.flatnonzero(ok)
+    err = [int(frames["device_pulse_host_ns"][i]) - _edge_host_ns(int(frames["device_pulse_us"][i]) % (1 << 32),
+                                                                  int(frames["pulse_ns"][i])) for i in idx]
+    a = np.abs(np.asarray(err, dtype=np.float64))
+    return {**_pct_ms(a), "over_1ms": int((a > 1e6).sum()),
+            "worst_frame_id": int(frames["frame_id"][idx[int(a.argmax())]]) if a.size else None}
+
+
+def detection(faults: list[dict], events: list[dict], liveness_ms: float) -> dict:
+    """Per fault: the first link event after it (ms), the reconnect after it ended; then per-kind stats."""
+    link = [e for e in events if e["kind"] in LINK_EVENTS and e["host_ns"] is not None]
+    rows, claimed = [], set()
+    for k, f in enumerate(faults):
+        until = faults[k + 1]["start_ns"] if k + 1 < len(faults) else float("inf")
+        seen = [e for e in link if f["start_ns"] <= e["host_ns"] < until]
+        claimed.update(e["id"] for e in seen)
+        first = next((e for e in seen if e["kind"] != "device_connect"), None)
+        back = next((e for e in seen if e["kind"] == "device_connect" and e["host_ns"] >= f["end_ns"]), None)
+        rows.append({**{key: f[key] for key in ("kind", "start_ns", "duration_s")},
+                     "expected": EXPECTED_EVENT.get(f["kind"]),
+                     "event": first["kind"] if first else None,
+                     "first_frame_id": first["frame_id"] if first else None,
+                     "detection_ms": round((first["host_ns"] - f["start_ns"]) / 1e6, 3) if first else None,
+                     "reconnect_ms": round((back["host_ns"] - f["end_ns"]) / 1e6, 3) if back else None,
+                     "events": [e["kind"] for e in seen]})
+    stray = [{"kind": e["kind"], "host_ns": e["host_ns"], "frame_id": e["frame_id"]}
+             for e in link if e["id"] not in claimed]
+    return {"faults": rows, "by_kind": _detection_stats(rows, liveness_ms), "events_before_first_fault": stray}
+
+
+def _detection_stats(rows: list[dict], liveness_ms: float) -> dict:
+    out = {}
+    for kind in sorted({r["kind"] for r in rows}):
+        mine = [r for r in rows if r["kind"] == kind]
+        expected = EXPECTED_EVENT.get(kind)
+        # a hang shorter than the liveness timeout is, by design, not a timeout
+        due = [r for r in mine if expected and not (kind == "hang" and r["duration_s"] * 1e3 <= liveness_ms)]
+        hit = [r["detection_ms"] for r in due if r["event"] == expected]
+        out[kind] = {"faults": len(mine), "expected_event": expected, "due": len(due), "detected": len(hit),
+                     "wrong_event": sorted({r["event"] for r in due if r["event"] not in (expected, None)}),
+                     "median_ms": float(np.median(hit)) if hit else None, "max_ms": max(hit) if hit else None,
+                     "over_target": sum(1 for d in hit if d > DETECTION_TARGET_MS),
+                     "undetected_short": len(mine) - len(due),
+                     "events_seen": dict(collections.Counter(r["event"] for r in mine if r["event"]))}
+    return out
