@@ -58,6 +58,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--order", choices=("random", "cycle"), default="random",
                    help="draw each fault's kind, or take --kinds in turn (default random)")
     p.add_argument("--gap-s", default="2:8", help="MIN:MAX seconds between faults (default 2:8)")
+    p.add_argument("--durations", choices=("random", "fixed"), default="random",
+                   help="fault durations drawn at random, or one per kind (see benchmarks/soak_faults.py)")
     p.add_argument("--bundle", default="", help="runtime bundle (default: the bundled paper-size model)")
     p.add_argument("--fifo", type=int, default=LOOP_FIFO, help="realtime.fifo_priority of the daemon (default 50)")
     p.add_argument("--device-fifo", type=int, default=DEVICE_FIFO,
@@ -221,13 +223,13 @@ def run(args) -> dict:
     size = tuple(int(v) for v in args.size.lower().split("x"))
     gap = tuple(float(v) for v in args.gap_s.split(":"))
     kinds = tuple(k for k in args.kinds.split(",") if k)
-    fifo_ok = fifo_permitted(args.fifo)
+    fifo_ok = fifo_permitted(max(args.fifo, args.device_fifo, 1))
     fifo = args.fifo if fifo_ok is True else 0
     device_fifo = args.device_fifo if fifo_ok is True else 0
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vpigeon-soak-"))
     out.mkdir(parents=True, exist_ok=True)
     link = out / "ttyVPIGEON"
-    faults = plan(seconds, args.seed, kinds, args.order, gap)
+    faults = plan(seconds, args.seed, kinds, args.order, gap, durations=args.durations)
     cfg = _rig_toml(out, link, size, args.seed, args.bundle, fifo)
     load0 = os.getloadavg()
     if args.relay == "off" and "corrupt" in kinds:
@@ -262,7 +264,7 @@ def _report(args, out, seconds, fifo_ok, fifo, device_fifo, faults, instances, k
     frames, events, meta = read_frames(session), read_events(session), read_meta(session)
     edges = soak_report.read_edges(instances)
     acc = soak_report.account(frames, edges, faults, MAX_PULSE_DELAY_MS)
-    det = soak_report.detection(faults, events, LIVENESS_MS)
+    det = soak_report.detection(faults, events, LIVENESS_MS, frames)
     res = {
         "command": " ".join(["vpigeon bench soak", *args.argv]), "seconds": seconds, "seed": args.seed,
         "size": args.size, "burners": args.burners, "relay": args.relay, "fifo": fifo, "device_fifo": device_fifo,

@@ -18,6 +18,9 @@ FAULT_KINDS = ("unplug", "corrupt", "hang", "reboot")
 DURATION_S = {"unplug": (0.2, 3.0), "corrupt": (0.1, 1.0), "hang": (0.1, 3.0), "reboot": (0.0, 0.0)}
 #: per-byte bit-flip probability range of a corruption burst
 FLIP_PROBABILITY = (0.005, 0.05)
+#: ``durations="fixed"``: one duration per kind (s) and one flip probability (the smoke test)
+FIXED_DURATION_S = {"unplug": 1.0, "corrupt": 0.5, "hang": 1.0, "reboot": 0.0}
+FIXED_PROBABILITY = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,19 +34,24 @@ class Fault:
 
 
 def plan(seconds: float, seed: int, kinds=FAULT_KINDS, order: str = "random",
-         gap_s: tuple[float, float] = (2.0, 8.0), warmup_s: float = 3.0, tail_s: float = 3.0) -> list[Fault]:
+         gap_s: tuple[float, float] = (2.0, 8.0), warmup_s: float = 3.0, tail_s: float = 3.0,
+         durations: str = "random") -> list[Fault]:
     """Faults for a storm of ``seconds``: after ``warmup_s``, one every ``gap_s`` (uniform, after the
-    previous one ended), none starting later than ``tail_s`` before the end.
+    previous one ended), none ending later than ``tail_s`` before the end.
 
     ``order``: ``"random"`` draws each kind, ``"cycle"`` takes ``kinds`` in turn.
+    ``durations``: ``"random"`` draws them from :data:`DURATION_S` / :data:`FLIP_PROBABILITY`,
+    ``"fixed"`` takes :data:`FIXED_DURATION_S` / :data:`FIXED_PROBABILITY`.
     """
     rng = random.Random(seed)
     out, t = [], warmup_s
     while kinds:
         kind = rng.choice(kinds) if order == "random" else kinds[len(out) % len(kinds)]
-        lo, hi = DURATION_S[kind]
-        duration = rng.uniform(lo, hi)
-        probability = rng.uniform(*FLIP_PROBABILITY) if kind == "corrupt" else 0.0
+        if durations == "fixed":
+            duration, probability = FIXED_DURATION_S[kind], FIXED_PROBABILITY
+        else:
+            duration, probability = rng.uniform(*DURATION_S[kind]), rng.uniform(*FLIP_PROBABILITY)
+        probability = probability if kind == "corrupt" else 0.0
         if t + duration > seconds - tail_s:
             return out
         out.append(Fault(kind, round(t, 3), round(duration, 3), round(probability, 4)))

@@ -27,7 +27,7 @@ LINK_EVENTS = ("device_connect", "device_disconnect", "device_timeout", "device_
 #: statuses a presented frame may end with (SENT is still open, NONE was never asked)
 UNRESOLVED = (PulseStatus.SENT, PulseStatus.NONE)
 #: frames presented this close to the last logged one are the kill -9 tail (their outcome may not be joined)
-TAIL_NS = 1_500_000_000
+TAIL_NS = 2_000_000_000
 DETECTION_TARGET_MS = 500.0
 
 
@@ -60,6 +60,18 @@ def read_edges(instances: list[dict]) -> list[tuple[int, int, int]]:
                 out.append((int(t), _edge_host_ns(int(t), inst["plugged_ns"]), inst["index"]))
     out.sort(key=lambda e: e[1])
     return out
+
+
+#: an edge whose ACK went missing this close to a fault (before its start, after its end) is put down to it
+CAUSE_BEFORE_NS, CAUSE_AFTER_NS = 50_000_000, 600_000_000
+
+
+def _cause(faults: list[dict], t_ns: int) -> str | None:
+    """The fault an unACKED edge at ``t_ns`` is put down to (its ACK lost with it), or None."""
+    for f in faults:
+        if f["start_ns"] - CAUSE_BEFORE_NS <= t_ns <= f["end_ns"] + CAUSE_AFTER_NS:
+            return f["kind"]
+    return None
 
 
 def _nearest_fault(faults: list[dict], t_ns: int) -> dict | None:
@@ -106,6 +118,9 @@ def account(frames: dict, edges: list, faults: list[dict], max_pulse_delay_ms: f
         late["edge_minus_present"].append(e[1] - int(frames["presented_ns"][i]))
         late["edge_minus_send"].append(e[1] - int(frames["pulse_ns"][i]))
     orphans = _orphan_edges([e for e in edges if e[0] not in matched], frames, faults, late)
+    for o in orphans:
+        if o["cause"] == "unexplained" and o["edge_host_ns"] >= window_end:
+            o["cause"] = "kill -9 tail"  # its ACK may have come after the last commit
     limit_ns = max_pulse_delay_ms * 1e6
     unresolved = in_window & np.isin(status, [int(s) for s in UNRESOLVED])
     return {
@@ -123,6 +138,7 @@ def account(frames: dict, edges: list, faults: list[dict], max_pulse_delay_ms: f
         "edges_without_ack": orphans, "window_end_ns": window_end,
         "edges_without_ack_by_status": dict(collections.Counter(o["frame_status"] for o in orphans)),
         "edges_without_ack_in_window": sum(1 for o in orphans if o["edge_host_ns"] < window_end),
+        "edges_without_ack_by_cause": dict(collections.Counter(o["cause"] for o in orphans)),
         "edge_minus_present": _pct_ms(late["edge_minus_present"]),
         "edge_minus_send": _pct_ms(late["edge_minus_send"]),
         "late_vs_present": sum(1 for d in late["edge_minus_present"] if d > limit_ns),
@@ -158,8 +174,10 @@ def _orphan_edges(edges: list, frames: dict, faults: list[dict], late: dict) -> 
     for us32, host_ns, inst in edges:
         j = int(np.searchsorted(times, host_ns, side="right")) - 1
         ref = {"edge_us32": us32, "edge_host_ns": host_ns, "instance": inst, "fault": _nearest_fault(faults, host_ns)}
+        cause = _cause(faults, host_ns)
+        ref["cause"] = f"ACK lost: {cause}" if cause else "unexplained"
         if host_ns > newest:
-            ref.update(frame_id=None, frame_status="not in the log (kill -9)")
+            ref.update(frame_id=None, frame_status="not in the log (kill -9)", cause="kill -9 tail")
         elif j < 0 or host_ns - int(times[j]) > ORPHAN_MAX_NS:
             ref.update(frame_id=None, frame_status="no frame")
         else:
@@ -185,8 +203,17 @@ def clock_error(frames: dict) -> dict:
             "worst_frame_id": int(frames["frame_id"][idx[int(a.argmax())]]) if a.size else None}
 
 
-def detection(faults: list[dict], events: list[dict], liveness_ms: float) -> dict:
-    """Per fault: the first link event after it (ms), the reconnect after it ended; then per-kind stats."""
+def _lost_during(frames: dict, f: dict) -> dict:
+    """Presented frames whose pulse was asked during fault ``f`` (or just after) and not ACKED, by status."""
+    t = frames["pulse_ns"]
+    hit = ((frames["dropped"] == 0) & (t >= f["start_ns"] - CAUSE_BEFORE_NS) & (t <= f["end_ns"] + CAUSE_AFTER_NS)
+           & (frames["pulse_status"] != int(PulseStatus.ACKED)))
+    return _status_counts(frames["pulse_status"][hit])
+
+
+def detection(faults: list[dict], events: list[dict], liveness_ms: float, frames: dict) -> dict:
+    """Per fault: the first link event after it (ms), the reconnect after it ended, the frames it cost;
+    then per-kind stats."""
     link = [e for e in events if e["kind"] in LINK_EVENTS and e["host_ns"] is not None]
     rows, claimed = [], set()
     for k, f in enumerate(faults):
@@ -201,7 +228,7 @@ def detection(faults: list[dict], events: list[dict], liveness_ms: float) -> dic
                      "first_frame_id": first["frame_id"] if first else None,
                      "detection_ms": round((first["host_ns"] - f["start_ns"]) / 1e6, 3) if first else None,
                      "reconnect_ms": round((back["host_ns"] - f["end_ns"]) / 1e6, 3) if back else None,
-                     "events": [e["kind"] for e in seen]})
+                     "events": [e["kind"] for e in seen], "frames_not_acked": _lost_during(frames, f)})
     stray = [{"kind": e["kind"], "host_ns": e["host_ns"], "frame_id": e["frame_id"]}
              for e in link if e["id"] not in claimed]
     return {"faults": rows, "by_kind": _detection_stats(rows, liveness_ms), "events_before_first_fault": stray}
@@ -215,7 +242,13 @@ def _detection_stats(rows: list[dict], liveness_ms: float) -> dict:
         # a hang shorter than the liveness timeout is, by design, not a timeout
         due = [r for r in mine if expected and not (kind == "hang" and r["duration_s"] * 1e3 <= liveness_ms)]
         hit = [r["detection_ms"] for r in due if r["event"] == expected]
+        lost = collections.Counter()
+        for r in mine:
+            lost.update(r["frames_not_acked"])
         out[kind] = {"faults": len(mine), "expected_event": expected, "due": len(due), "detected": len(hit),
+                     "frames_not_acked": dict(lost),
+                     "reconnect_max_ms": max((r["reconnect_ms"] for r in mine if r["reconnect_ms"] is not None),
+                                             default=None),
                      "wrong_event": sorted({r["event"] for r in due if r["event"] not in (expected, None)}),
                      "median_ms": float(np.median(hit)) if hit else None, "max_ms": max(hit) if hit else None,
                      "over_target": sum(1 for d in hit if d > DETECTION_TARGET_MS),

@@ -15,6 +15,9 @@ def targets(res: dict) -> dict:
                                         "acked_without_edge": len(acc["acked_without_edge"]),
                                         "edges_without_ack": acc["edges_without_ack_in_window"]},
                               "met": not acc["acked_without_edge"] and acc["edges_without_ack_in_window"] == 0},
+        "every_unacked_edge_explained": {"value": acc["edges_without_ack_by_cause"].get("unexplained", 0),
+                                         "met": not acc["acked_without_edge"]
+                                         and "unexplained" not in acc["edges_without_ack_by_cause"]},
         "no_pulse_late": {"value": {"late_vs_present": acc["late_vs_present"], "late_vs_send": acc["late_vs_send"],
                                     "max_edge_minus_present_ms": acc["edge_minus_present"].get("max_ms")},
                           "met": acc["late_vs_present"] == 0},
@@ -42,7 +45,9 @@ def print_table(res: dict) -> None:
           f"device plug-ins {len(res['device_instances'])}  faults {len(res['faults'])}")
     print(f"pulses on the wire {acc['edges_on_wire']}  logged ACKED {acc['acked']}  ACKED with edge "
           f"{acc['acked_with_edge']}  ACKED without edge {len(acc['acked_without_edge'])}  "
-          f"edges without ACK {len(acc['edges_without_ack'])} {acc['edges_without_ack_by_status']}")
+          f"edges without ACK {len(acc['edges_without_ack'])}")
+    print(f"  edges without ACK by frame status {acc['edges_without_ack_by_status']}, by cause "
+          f"{acc['edges_without_ack_by_cause']}")
     print(f"pulse status (presented frames): {acc['pulse_status']}")
     print(f"unaccounted (before the kill -9 tail): {acc['unaccounted']}   tail {acc['tail']['frames']} frames "
           f"{acc['tail']['pulse_status']}")
@@ -51,10 +56,12 @@ def print_table(res: dict) -> None:
         if s.get("n"):
             print(f"  {key:18s} n {s['n']:7d}  median {s['median_ms']:.3f}  p99 {s['p99_ms']:.3f}  "
                   f"max {s['max_ms']:.3f} ms (limit {acc['max_pulse_delay_ms']} ms)")
-    print("fault        n  due  detected  event             median ms  max ms  >500ms  short")
+    print("fault        n  due  detected  event             median ms  max ms  >500ms  reconnect max ms  frames not ACKED")
     for kind, v in res["detection"]["by_kind"].items():
         print(f"  {kind:9s} {v['faults']:3d} {v['due']:4d} {v['detected']:9d}  {str(v['expected_event']):17s} "
-              f"{_ms(v['median_ms']):>9s} {_ms(v['max_ms']):>7s} {v['over_target']:7d} {v['undetected_short']:6d}")
+              f"{_ms(v['median_ms']):>9s} {_ms(v['max_ms']):>7s} {v['over_target']:7d} "
+              f"{_ms(v['reconnect_max_ms']):>17s}  {v['frames_not_acked']}")
+    print("  (due: faults that should raise the event; a hang shorter than the liveness timeout is not one)")
     for who in ("daemon", "content"):
         r = rss[who]
         if r.get("samples"):
