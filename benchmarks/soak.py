@@ -68,6 +68,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
                    help="the byte-corrupting relay between daemon and host build (off: no corrupt faults)")
     p.add_argument("--out", default=None, help="keep the session, edge logs and daemon log in this folder")
     p.add_argument("--json", default=None, help="write the report here (default OUT/soak.json)")
+    p.add_argument("--reanalyse", default=None, metavar="SOAK_JSON",
+                   help="no run: recompute the report of an earlier run from its JSON and kept logs")
     return p
 
 
@@ -217,25 +219,33 @@ def _kill9(proc: subprocess.Popen) -> dict:
     return {"kill_ns": t, "daemon_cpu_s": cpu, "children": kids, "children_left_after_5s": survivors}
 
 
+def _settings(args) -> dict:
+    """What the run is, from the command line (checked before anything starts)."""
+    kinds = tuple(k for k in args.kinds.split(",") if k)
+    if args.relay == "off" and "corrupt" in kinds:
+        raise ConfigError("--relay off cannot corrupt bytes", hint="drop corrupt from --kinds")
+    fifo_ok = fifo_permitted(max(args.fifo, args.device_fifo, 1))
+    return {"command": " ".join(["vpigeon bench soak", *args.argv]),
+            "seconds": args.seconds if args.seconds is not None else args.minutes * 60, "seed": args.seed,
+            "size": args.size, "burners": args.burners, "relay": args.relay, "kinds": kinds,
+            "fifo": args.fifo if fifo_ok is True else 0, "device_fifo": args.device_fifo if fifo_ok is True else 0,
+            "fifo_permitted": fifo_ok}
+
+
 def run(args) -> dict:
+    """Run the storm; returns the run's facts (what :func:`analyse` reads)."""
     from firmware_bridge.cli_device import firmware_binary
-    seconds = args.seconds if args.seconds is not None else args.minutes * 60
+    run_ = _settings(args)
     size = tuple(int(v) for v in args.size.lower().split("x"))
     gap = tuple(float(v) for v in args.gap_s.split(":"))
-    kinds = tuple(k for k in args.kinds.split(",") if k)
-    fifo_ok = fifo_permitted(max(args.fifo, args.device_fifo, 1))
-    fifo = args.fifo if fifo_ok is True else 0
-    device_fifo = args.device_fifo if fifo_ok is True else 0
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vpigeon-soak-"))
     out.mkdir(parents=True, exist_ok=True)
     link = out / "ttyVPIGEON"
-    faults = plan(seconds, args.seed, kinds, args.order, gap, durations=args.durations)
-    cfg = _rig_toml(out, link, size, args.seed, args.bundle, fifo)
+    faults = plan(run_["seconds"], args.seed, run_["kinds"], args.order, gap, durations=args.durations)
+    cfg = _rig_toml(out, link, size, args.seed, args.bundle, run_["fifo"])
     load0 = os.getloadavg()
-    if args.relay == "off" and "corrupt" in kinds:
-        raise ConfigError("--relay off cannot corrupt bytes", hint="drop corrupt from --kinds")
-    with PluggableDevice(firmware_binary("host"), out, link, device_fifo, args.seed, args.relay == "on") as device, \
-            CpuBurners(args.burners):
+    with PluggableDevice(firmware_binary("host"), out, link, run_["device_fifo"], args.seed,
+                         args.relay == "on") as device, CpuBurners(args.burners):
         device.plug()
         with open(out / "daemon.log", "w") as log:
             proc = subprocess.Popen([sys.executable, "-m", "vpigeon.cli", "--log-level", "info", "run",
@@ -243,8 +253,7 @@ def run(args) -> dict:
         try:
             _wait_running(out / "ctl.sock", proc)
             with RssSampler(proc.pid) as rss:
-                t0 = time.monotonic_ns()
-                done = _storm(device, faults, t0 + int(seconds * 1e9))
+                done = _storm(device, faults, time.monotonic_ns() + int(run_["seconds"] * 1e9))
                 rss.sample()
             killed = _kill9(proc)
         finally:
@@ -252,45 +261,50 @@ def run(args) -> dict:
                 proc.kill()
                 proc.wait(10)
         device.close()
-        instances = [i.as_dict() for i in device.instances]
-    load1 = os.getloadavg()
-    return _report(args, out, seconds, fifo_ok, fifo, device_fifo, done, instances, killed, rss, load0, load1)
-
-
-def _report(args, out, seconds, fifo_ok, fifo, device_fifo, faults, instances, killed, rss, load0, load1) -> dict:
-    from controller.session_read import read_events, read_frames, read_meta
     (session,) = sorted((out / "sessions").glob("*.sqlite"))
+    run_.update(out=str(out), session=str(session), faults=done, kill=killed, rss=rss.summary(),
+                device_instances=[i.as_dict() for i in device.instances],
+                machine={"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": os.getloadavg(),
+                         "platform": platform.platform(), "python": platform.python_version()})
+    return run_
+
+
+def analyse(run_: dict) -> dict:
+    """The report of a run: its facts plus the accounting of its session and edge logs (read-only)."""
+    from controller.session_read import read_events, read_frames, read_meta
+    session = Path(run_["session"])
     integrity = soak_report.integrity(session)  # first, before any other reader
     frames, events, meta = read_frames(session), read_events(session), read_meta(session)
-    edges = soak_report.read_edges(instances)
-    acc = soak_report.account(frames, edges, faults, MAX_PULSE_DELAY_MS)
-    det = soak_report.detection(faults, events, LIVENESS_MS, frames)
-    res = {
-        "command": " ".join(["vpigeon bench soak", *args.argv]), "seconds": seconds, "seed": args.seed,
-        "size": args.size, "burners": args.burners, "relay": args.relay, "fifo": fifo, "device_fifo": device_fifo,
-        "fifo_permitted": fifo_ok, "session": str(session), "out": str(out),
-        "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": load1,
-                    "platform": platform.platform(), "python": platform.python_version()},
-        "integrity": integrity, "kill": killed, "rss": rss.summary(), "accounting": acc, "detection": det,
-        "faults": faults, "device_instances": instances, "device_counters": meta.get("device_counters"),
-        "realtime": meta.get("realtime"), "clean_end": "log_stats" in meta,
-    }
+    edges = soak_report.read_edges(run_["device_instances"])
+    res = {**run_, "integrity": integrity,
+           "accounting": soak_report.account(frames, edges, run_["faults"], MAX_PULSE_DELAY_MS),
+           "detection": soak_report.detection(run_["faults"], events, LIVENESS_MS, frames),
+           "device_counters": meta.get("device_counters"), "realtime": meta.get("realtime"),
+           "clean_end": "log_stats" in meta}
     res["targets"] = targets(res)
     return res
+
+
+#: what :func:`run` records; ``--reanalyse`` keeps these from the JSON and recomputes the rest
+RUN_KEYS = ("command", "seconds", "seed", "size", "burners", "relay", "kinds", "fifo", "device_fifo",
+            "fifo_permitted", "out", "session", "faults", "kill", "rss", "device_instances", "machine")
 
 
 def main(argv: list[str]) -> int:
     args = _parser(argv[0] if argv else "soak").parse_args(argv[1:])
     args.argv = list(argv[1:])
-    res = run(args)
-    path = Path(args.json) if args.json else Path(res["out"]) / "soak.json"
+    if args.reanalyse:
+        old = json.loads(Path(args.reanalyse).read_text())
+        res = analyse({k: old[k] for k in RUN_KEYS if k in old})
+        path = Path(args.json) if args.json else Path(args.reanalyse)
+    else:
+        res = analyse(run(args))
+        path = Path(args.json) if args.json else Path(res["out"]) / "soak.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=1, default=str))
     print_table(res)
-    print(f"report: {path}")
-    if not args.out:
-        keep = Path(res["out"])
-        print(f"(session and edge logs in {keep}; pass --out DIR to choose where)")
+    print(f"report: {path}" + ("" if args.out or args.reanalyse else
+                               f" (session, edge logs and daemon log in {res['out']}; --out DIR keeps them there)"))
     return 0
 
 

@@ -29,6 +29,8 @@ UNRESOLVED = (PulseStatus.SENT, PulseStatus.NONE)
 #: frames presented this close to the last logged one are the kill -9 tail (their outcome may not be joined)
 TAIL_NS = 2_000_000_000
 DETECTION_TARGET_MS = 500.0
+#: per-frame / per-edge lists in the report are cut to this many (their counts are complete)
+LIST_MAX = 500
 
 
 def integrity(path: Path) -> dict:
@@ -134,10 +136,13 @@ def account(frames: dict, edges: list, faults: list[dict], max_pulse_delay_ms: f
         "acked": int(acked.sum()), "edges_on_wire": len(edges),
         "edges_in_window": sum(1 for e in edges if e[1] < window_end),
         "acked_in_window": int((acked & in_window).sum()),
-        "acked_with_edge": len(matched), "acked_without_edge": acked_no_edge,
-        "edges_without_ack": orphans, "window_end_ns": window_end,
+        "acked_with_edge": len(matched), "acked_without_edge": acked_no_edge[:LIST_MAX],
+        "acked_without_edge_count": len(acked_no_edge),
+        "edges_without_ack": orphans[:LIST_MAX], "edges_without_ack_count": len(orphans),
+        "window_end_ns": window_end,
         "edges_without_ack_by_status": dict(collections.Counter(o["frame_status"] for o in orphans)),
-        "edges_without_ack_in_window": sum(1 for o in orphans if o["edge_host_ns"] < window_end),
+        "edges_without_ack_in_window": sum(1 for o in orphans
+                                           if o["edge_host_ns"] < window_end and o["cause"] != "kill -9 tail"),
         "edges_without_ack_by_cause": dict(collections.Counter(o["cause"] for o in orphans)),
         "edge_minus_present": _pct_ms(late["edge_minus_present"]),
         "edge_minus_send": _pct_ms(late["edge_minus_send"]),

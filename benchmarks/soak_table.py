@@ -12,11 +12,11 @@ def targets(res: dict) -> dict:
     worst = max((v["max_ms"] for v in due.values() if v["max_ms"] is not None), default=None)
     return {
         "wire_equals_acked": {"value": {"edges_on_wire": acc["edges_on_wire"], "acked": acc["acked"],
-                                        "acked_without_edge": len(acc["acked_without_edge"]),
+                                        "acked_without_edge": acc["acked_without_edge_count"],
                                         "edges_without_ack": acc["edges_without_ack_in_window"]},
-                              "met": not acc["acked_without_edge"] and acc["edges_without_ack_in_window"] == 0},
+                              "met": acc["acked_without_edge_count"] == 0 and acc["edges_without_ack_in_window"] == 0},
         "every_unacked_edge_explained": {"value": acc["edges_without_ack_by_cause"].get("unexplained", 0),
-                                         "met": not acc["acked_without_edge"]
+                                         "met": acc["acked_without_edge_count"] == 0
                                          and "unexplained" not in acc["edges_without_ack_by_cause"]},
         "no_pulse_late": {"value": {"late_vs_present": acc["late_vs_present"], "late_vs_send": acc["late_vs_send"],
                                     "max_edge_minus_present_ms": acc["edge_minus_present"].get("max_ms")},
@@ -44,8 +44,8 @@ def print_table(res: dict) -> None:
     print(f"frames {acc['frames']}  presented {acc['presented']}  dropped {acc['dropped']}  "
           f"device plug-ins {len(res['device_instances'])}  faults {len(res['faults'])}")
     print(f"pulses on the wire {acc['edges_on_wire']}  logged ACKED {acc['acked']}  ACKED with edge "
-          f"{acc['acked_with_edge']}  ACKED without edge {len(acc['acked_without_edge'])}  "
-          f"edges without ACK {len(acc['edges_without_ack'])}")
+          f"{acc['acked_with_edge']}  ACKED without edge {acc['acked_without_edge_count']}  "
+          f"edges without ACK {acc['edges_without_ack_count']}")
     print(f"  edges without ACK by frame status {acc['edges_without_ack_by_status']}, by cause "
           f"{acc['edges_without_ack_by_cause']}")
     print(f"pulse status (presented frames): {acc['pulse_status']}")
@@ -71,3 +71,48 @@ def print_table(res: dict) -> None:
           f"read-only, children left {res['kill']['children_left_after_5s']}")
     for name, t in res["targets"].items():
         print(f"  target {name:26s} {'met' if t['met'] else 'MISSED'}: {t['value']}")
+
+
+def markdown(res: dict) -> str:
+    """The figures of a soak as Markdown tables (for docs/reliability.md)."""
+    acc, m = res["accounting"], res["machine"]
+    lines = [f"`{res['command']}`: {res['seconds'] / 60:.0f} min, {res['size']} at 120 Hz, "
+             f"{res['burners']} burners, daemon `fifo_priority = {res['fifo']}`, host build and relay at "
+             f"SCHED_FIFO {res['device_fifo']}, load average {m['loadavg_start'][0]:.2f} -> "
+             f"{m['loadavg_end'][0]:.2f} on {m['cpus']} CPUs, daemon CPU {res['kill']['daemon_cpu_s']:.0f} s.", "",
+             "| figure | value |", "|---|---|"]
+    rows = [("frames (slots logged)", acc["frames"]), ("presented / dropped", f"{acc['presented']} / {acc['dropped']}"),
+            ("device plug-ins (host builds)", len(res["device_instances"])), ("faults", len(res["faults"])),
+            ("pulses on the wire (edge logs)", acc["edges_on_wire"]), ("pulses logged ACKED", acc["acked"]),
+            ("ACKED with their edge", acc["acked_with_edge"]),
+            ("ACKED without an edge", acc["acked_without_edge_count"]),
+            ("edges without an ACKED frame", f"{acc['edges_without_ack_count']}: {acc['edges_without_ack_by_cause']}"),
+            ("unaccounted (presented, outcome not final)", acc["unaccounted"]),
+            ("edge − present, median / p99 / max (ms)", _trio(acc["edge_minus_present"])),
+            ("edge − pulse write, median / p99 / max (ms)", _trio(acc["edge_minus_send"])),
+            (f"edges later than {acc['max_pulse_delay_ms']} ms after present / after the write",
+             f"{acc['late_vs_present']} / {acc['late_vs_send']}"),
+            ("ACK time mapping error (clock sync), median / p99 / max (ms)", _trio(acc["ack_mapping_error"])),
+            ("RSS daemon start / end / max (MB)", _rss(res["rss"]["daemon"])),
+            ("RSS content process start / end / max (MB)", _rss(res["rss"]["content"])),
+            ("after kill -9", f"integrity_check {res['integrity']['integrity_check']}, "
+                              f"{res['integrity']['frames_readable']} frames read read-only")]
+    lines += [f"| {k} | {v} |" for k, v in rows]
+    lines += ["", "Pulse outcome of every presented frame (`frames.pulse_status`):", "",
+              "| status | frames |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in acc["pulse_status"].items()]
+    lines += ["", "| fault | n | should raise | raised | detection median / max (ms) | > 500 ms | "
+              "reconnect max (ms) | frames not ACKED |", "|---|---|---|---|---|---|---|---|"]
+    for kind, v in res["detection"]["by_kind"].items():
+        lines.append(f"| {kind} | {v['faults']} | {v['expected_event'] or '–'} ({v['due']}) | {v['detected']} | "
+                     f"{_ms(v['median_ms'])} / {_ms(v['max_ms'])} | {v['over_target']} | "
+                     f"{_ms(v['reconnect_max_ms'])} | {v['frames_not_acked']} |")
+    return "\n".join(lines)
+
+
+def _trio(s: dict) -> str:
+    return f"{s['median_ms']:.3f} / {s['p99_ms']:.3f} / {s['max_ms']:.3f}" if s.get("n") else "–"
+
+
+def _rss(r: dict) -> str:
+    return f"{r['start_mb']} / {r['end_mb']} / {r['max_mb']}" if r.get("samples") else "–"

@@ -43,7 +43,7 @@ def test_soak_accounts_for_every_pulse_through_one_fault_of_each_kind(tmp_path, 
     # every presented frame (before the kill -9 tail) ends with a final pulse outcome
     assert acc["presented"] > 0 and acc["unaccounted"] == 0
     # every ACK names an edge on the wire; every other edge is put down to a fault that lost its ACK
-    assert acc["acked"] > 0 and acc["acked_without_edge"] == [] and acc["acked_with_edge"] == acc["acked"]
+    assert acc["acked"] > 0 and acc["acked_without_edge_count"] == 0 and acc["acked_with_edge"] == acc["acked"]
     assert set(acc["edges_without_ack_by_cause"]) <= EXPLAINED, acc["edges_without_ack_by_cause"]
     # each fault that should raise a link event raised it (its time is only reported)
     by_kind = res["detection"]["by_kind"]
