@@ -238,7 +238,7 @@ def run(args) -> dict:
     run_ = _settings(args)
     size = tuple(int(v) for v in args.size.lower().split("x"))
     gap = tuple(float(v) for v in args.gap_s.split(":"))
-    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vpigeon-soak-"))
+    out = (Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vpigeon-soak-"))).resolve()
     out.mkdir(parents=True, exist_ok=True)
     link = out / "ttyVPIGEON"
     faults = plan(run_["seconds"], args.seed, run_["kinds"], args.order, gap, durations=args.durations)
