@@ -7,8 +7,9 @@ processes burn the CPUs for ``--burn-ms`` right after every frame (as the
 rig's llvmpipe render threads do after each present). Bytes written then wait
 for the kernel's pty flush work (an ordinary-priority kworker) until the burn
 ends; replies travel after it. Run twice: PINGs carried by the pulse writes
-(the sync client's default, ``PING_HANDOFF_NS``) and PINGs written alone by
-the reader thread (hand-off off). Printed: the mapping error
+(``portwriter.PING_MODE = "with_pulse"``, the first design) and PINGs written
+alone by the reader thread late in each frame (``"between_frames"``, the
+default now). Printed: the mapping error
 ``to_device_us(now) - now`` (ms), which is how late the PULSE_BY deadline
 is, and the pulses refused LATE. Needs SCHED_FIFO (root or CAP_SYS_NICE).
 
@@ -56,8 +57,8 @@ def run(handoff: bool, seconds: float, burn_ms: float) -> dict:
     import firmware_bridge.portwriter as pw
     from firmware_bridge.cli_device import firmware_binary
     from firmware_bridge.host import SyncClient
-    saved = pw.PING_HANDOFF_NS
-    pw.PING_HANDOFF_NS = saved if handoff else -1
+    saved = pw.PING_MODE
+    pw.PING_MODE = "with_pulse" if handoff else "between_frames"
     fw = subprocess.Popen(["chrt", "-f", "70", str(firmware_binary("host")), "--monotonic-clock"],
                           stdout=subprocess.PIPE, text=True)
     hogs, errors = [], []
@@ -81,7 +82,7 @@ def run(handoff: bool, seconds: float, burn_ms: float) -> dict:
         client.close()
     finally:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        pw.PING_HANDOFF_NS = saved
+        pw.PING_MODE = saved
         for h in hogs:
             h.kill()
         fw.terminate()

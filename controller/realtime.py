@@ -5,19 +5,25 @@ threads when a GL context is created, so the layout is applied on purpose,
 by role, to every thread of the process (:func:`apply_layout`) after the parts
 are open and after each session starts (its log writer is a new thread), and
 the content and tracker processes apply their own roles (:func:`apply_role`). With
-``realtime.fifo_priority = P`` > 0 the roles are, highest first:
+``realtime.fifo_priority = P`` > 0 the roles are (:data:`LAYOUT`):
 
 ============  ===========================  =========================================
-role          threads                      SCHED_FIFO priority
+role          threads                      scheduling
 ============  ===========================  =========================================
-loop          the loop (main) thread       P
-render        llvmpipe's ``llvmpipe-N``    P - 5   (a GPU driver's threads: same rule)
-tracking      the tracker process          P - 8   (closed loop: short wake-ups per sample)
-content       the content process          P - 10
-sync          ``vpigeon-sync-*``           P - 20
-log           ``vpigeon-session-log``      P - 30 (at least 1)
-other         control socket, status, ...  SCHED_OTHER (they wait on sockets)
+loop          the loop (main) thread       SCHED_FIFO P
+sync          ``vpigeon-sync-*``           SCHED_FIFO P - 2
+log           ``vpigeon-session-log``      SCHED_FIFO P - 4
+tracking      the tracker process          SCHED_FIFO P - 6
+python        other Python threads         SCHED_FIFO P - 8 (control socket, status)
+render        llvmpipe's ``llvmpipe-N``    SCHED_OTHER, nice -10
+content       the content process          SCHED_OTHER, nice -10
 ============  ===========================  =========================================
+
+Why (measured, docs/performance.md "The real-time layout"): a Python thread
+preempted while it holds the GIL stalls the loop thread until it runs again,
+so every Python thread of the loop process is real-time; the rasterisers and
+the content process are CPU-heavy native work, and as SCHED_FIFO they starved
+the kernel's ordinary-priority pty / USB flush work that carries the pulses.
 
 ``sys.setswitchinterval`` is set too (default 0.5 ms): a lower-priority
 Python thread holding the GIL is asked to drop it after that long, instead of
@@ -50,16 +56,34 @@ _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
 class Role(enum.Enum):
-    """A thread's job; the value is its priority below the loop's (None: SCHED_OTHER)."""
+    """A thread's (or process's) job in the rig; :data:`LAYOUT` gives each its scheduling."""
 
-    LOOP = 0
-    RENDER = -5
-    TRACKING = -8  # the tracker process: brief wake-ups whose receive time is part of the latency
-    CONTENT = -10
-    SYNC = -20
-    LOG = -30
-    OTHER = None
+    LOOP = "loop"
+    SYNC = "sync"
+    LOG = "log"
+    TRACKING = "tracking"
+    PYTHON = "python"  # any other Python thread of the loop process (control socket, status)
+    RENDER = "render"  # llvmpipe's rasteriser threads (native)
+    CONTENT = "content"  # the content process
+    OTHER = "other"  # native threads of unknown job: left alone
 
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """SCHED_FIFO at the loop's priority + ``fifo_offset``, or (``fifo_offset`` None) SCHED_OTHER at ``nice``."""
+
+    fifo_offset: int | None
+    nice: int = 0
+
+
+#: The layout (the loop at priority P). Every *Python* thread of the loop process runs SCHED_FIFO,
+#: so none is ever preempted while it holds the GIL the loop thread needs next; the CPU-heavy
+#: native work -- llvmpipe's rasterisers and the content process -- runs SCHED_OTHER at nice -10,
+#: so it cannot starve the kernel's own I/O work (the pty / USB-serial flush runs in an
+#: ordinary-priority kworker: under SCHED_FIFO rasterisers a pulse waited there for milliseconds,
+#: docs/reliability.md) while it still takes ~90 % of a CPU from ordinary-priority load.
+LAYOUT = {Role.LOOP: Policy(0), Role.SYNC: Policy(-2), Role.LOG: Policy(-4), Role.TRACKING: Policy(-6),
+          Role.PYTHON: Policy(-8), Role.RENDER: Policy(None, -10), Role.CONTENT: Policy(None, -10)}
 
 #: (thread-name pattern, role): Python thread names, or the kernel's comm for native threads
 THREAD_ROLES = (("MainThread", Role.LOOP), ("vpigeon-loop", Role.LOOP), ("llvmpipe-*", Role.RENDER),
@@ -67,26 +91,38 @@ THREAD_ROLES = (("MainThread", Role.LOOP), ("vpigeon-loop", Role.LOOP), ("llvmpi
 
 
 def role_priority(role: Role, loop_priority: int) -> int:
-    """SCHED_FIFO priority of ``role`` when the loop runs at ``loop_priority`` (0: not real-time)."""
-    if loop_priority <= 0 or role.value is None:
+    """SCHED_FIFO priority of ``role`` when the loop runs at ``loop_priority`` (0: SCHED_OTHER)."""
+    policy = LAYOUT.get(role)
+    if loop_priority <= 0 or policy is None or policy.fifo_offset is None:
         return 0
-    return max(1, loop_priority + role.value)
+    return max(1, loop_priority + policy.fifo_offset)
 
 
-def role_of(name: str) -> Role:
-    """The role of a thread called ``name`` (:data:`THREAD_ROLES`; OTHER when none matches)."""
+def role_nice(role: Role, loop_priority: int) -> int:
+    """Nice value of ``role`` under SCHED_OTHER when the layout is on (0 otherwise)."""
+    policy = LAYOUT.get(role)
+    return policy.nice if loop_priority > 0 and policy is not None and policy.fifo_offset is None else 0
+
+
+def role_of(name: str, python: bool = False) -> Role:
+    """The role of a thread called ``name`` (:data:`THREAD_ROLES`); another Python thread is PYTHON."""
     for pattern, role in THREAD_ROLES:
         if fnmatch.fnmatchcase(name, pattern):
             return role
-    return Role.OTHER
+    return Role.PYTHON if python else Role.OTHER
 
 
-def set_thread_policy(tid: int, priority: int) -> None:
-    """SCHED_FIFO ``priority`` (> 0) or SCHED_OTHER (0) for thread ``tid`` (0 = the caller)."""
+def set_thread_policy(tid: int, priority: int, nice: int = 0) -> None:
+    """SCHED_FIFO ``priority`` (> 0), or SCHED_OTHER at ``nice``, for thread ``tid`` (0 = the caller)."""
     if priority > 0:
         os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
     else:
         os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, tid, nice)  # Linux: a thread id sets that thread's nice
+
+
+def _apply(tid: int, role: Role, loop_priority: int) -> None:
+    set_thread_policy(tid, role_priority(role, loop_priority), role_nice(role, loop_priority))
 
 
 def thread_table() -> list[dict]:
@@ -105,8 +141,8 @@ def thread_table() -> list[dict]:
         comm = stat[stat.index("(") + 1:stat.rindex(")")]
         fields = stat[stat.rindex(")") + 2:].split()  # fields from 3 on
         tid = int(entry)
-        out.append({"tid": tid, "comm": comm, "name": names.get(tid, comm),
-                    "priority": int(fields[37]), "policy": int(fields[38])})
+        out.append({"tid": tid, "comm": comm, "name": names.get(tid, comm), "python": tid in names,
+                    "priority": int(fields[37]), "policy": int(fields[38]), "nice": int(fields[16])})
     return out
 
 
@@ -150,7 +186,7 @@ def apply_layout(loop_priority: int, loop_tid: int | None = None) -> list[dict]:
         if role is Role.OTHER and row["policy"] not in (os.SCHED_FIFO, os.SCHED_RR):
             continue  # not ours to change (e.g. Mesa's SCHED_BATCH disk-cache thread)
         try:
-            set_thread_policy(row["tid"], role_priority(role, loop_priority))
+            _apply(row["tid"], role, loop_priority)
         except OSError as exc:
             refused.append(f"{row['name']}: {exc}")
     if refused:
@@ -164,8 +200,8 @@ def apply_layout(loop_priority: int, loop_tid: int | None = None) -> list[dict]:
 def _role_in(row: dict, loop_tid: int) -> Role:
     if row["tid"] == loop_tid:
         return Role.LOOP
-    role = role_of(row["name"])
-    return Role.OTHER if role is Role.LOOP else role  # the main thread when the loop runs elsewhere
+    role = role_of(row["name"], row["python"])
+    return Role.PYTHON if role is Role.LOOP else role  # the main thread when the loop runs elsewhere
 
 
 def _name_thread(row: dict) -> None:
@@ -183,15 +219,14 @@ def step_down(role: Role) -> None:
     """Called first in a thread the loop starts: from the inherited loop priority to ``role``'s."""
     try:
         if os.sched_getscheduler(0) == os.SCHED_FIFO:
-            set_thread_policy(0, role_priority(role, os.sched_getparam(0).sched_priority))
+            _apply(0, role, os.sched_getparam(0).sched_priority)
     except OSError as exc:
         logger.warning("realtime: cannot lower the %s thread (%s)", role.name.lower(), exc)
 
 
 def apply_role(role: str, loop_priority: int, cpus=None) -> bool | str:
     """Apply ``role``'s policy to the calling thread (the content process uses it at start)."""
-    result = _try(f"SCHED_FIFO for {role}", lambda: set_thread_policy(
-        0, role_priority(Role[role.upper()], loop_priority)))
+    result = _try(f"the {role} layout", lambda: _apply(0, Role(role), loop_priority))
     if cpus:
         _try(f"CPU affinity {cpus} for {role}", lambda: os.sched_setaffinity(0, set(cpus)))
     return result

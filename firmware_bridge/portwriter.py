@@ -8,13 +8,17 @@ a preallocated buffer and does one non-blocking write: a pulse that finds the
 lock held, the link down or the OS buffer full is not sent, and its
 :class:`~firmware_bridge.pulses.PulseStatus` says why. Nothing is queued.
 
-So that the loop thread never finds the lock held in steady state, it is then
-the only writer: the reader thread does not write its periodic clock-sync PING
-itself while pulses flow but asks for it (:meth:`PortWriter.maybe_ping`), and
-the next pulse write carries the PING right behind the PULSE (one write; the
-PING's send time is the pulse's). The reader writes only during the
-handshake, at STOP, and PINGs when no pulse has gone out for
-``PING_HANDOFF_NS``.
+So that the loop thread never finds the lock held, the reader thread writes
+its periodic clock-sync PING only *late in a frame* while pulses flow
+(:meth:`PortWriter.maybe_ping`): between ``PING_WINDOW`` (fractions of the
+measured pulse period) after the latest pulse write -- after the render work
+that follows a present, before the next pulse -- with a lock it does not
+wait for, so a PING never delays a pulse. An earlier design let the next
+pulse write carry the PING; the PINGs then saw the pulses' host -> device
+delay (the kernel's pty flush waits behind the rig's render threads right
+after present) and the clock fit learnt it as offset and drift: up to 11 ms
+of mapping error (docs/reliability.md). ``PING_MODE = "with_pulse"`` keeps
+that design for the comparison in ``benchmarks/soak_clock_bias.py``.
 
 With firmware that knows it, a pulse goes out as PULSE_BY with a deadline:
 the present time mapped to device time (clock sync) plus ``max_pulse_delay_us``;
@@ -34,8 +38,13 @@ from firmware_bridge.transports import DisconnectedError, Transport
 
 #: PING tokens awaiting their PONG (older ones are forgotten: lost PONGs)
 PINGS_OUTSTANDING = 64
-#: a PING is handed to the pulse writer while a pulse went out this recently; not taken so long: sent here
+#: pulses "flow" while the latest went out this recently: PINGs then go between frames
 PING_HANDOFF_NS = 100_000_000
+#: while pulses flow, a due PING goes out alone between these fractions of the pulse period after the
+#: latest pulse write: late in the frame (the render work after a present is done), before the next pulse
+PING_WINDOW = (0.55, 0.85)
+#: "between_frames" (PINGs alone, between pulses) or "with_pulse" (the next pulse write carries it)
+PING_MODE = "between_frames"
 _DELIMITER = b"\x00"
 
 
@@ -77,6 +86,7 @@ class PortWriter:
         self._ping_request = -1  # token of a PING the next pulse write should carry
         self._ping_request_ns = 0
         self._last_pulse_ns = -(1 << 62)
+        self._pulse_period_ns = 8_333_333.0  # EWMA of the interval between pulse writes
 
     def new_connection(self, now_ns: int) -> None:
         """A new conversation (call with :attr:`lock` held): no torn frame, no PING request, PINGs afresh."""
@@ -108,6 +118,9 @@ class PortWriter:
             ledger.complete(slot, written >= n_pulse)
             if written <= 0:
                 return PulseStatus.DISCONNECTED if written < 0 else PulseStatus.WOULD_BLOCK
+            interval = t_ns - self._last_pulse_ns
+            if interval < PING_HANDOFF_NS:
+                self._pulse_period_ns += 0.05 * (interval - self._pulse_period_ns)
             self._last_pulse_ns = t_ns
             self._seq = (seq + 1) & 0xFF  # a torn frame's seq may have been seen
             if token >= 0 and written > n_pulse:
@@ -172,6 +185,21 @@ class PortWriter:
         """Send a PING now, from this thread (the connect burst, ``SyncClient.ping``)."""
         self.send(m.Ping(self._next_token()))
 
+    def _ping_between_frames(self, now_ns: int) -> None:
+        if now_ns < self._next_ping_ns:
+            return
+        lo, hi = self._window(now_ns)
+        overdue = now_ns - self._next_ping_ns > PING_HANDOFF_NS  # the window never came: send anyway
+        if not (lo <= now_ns <= hi or overdue):
+            return  # too early in this frame, or the next pulse is near: the reader wakes at the window
+        if not self.lock.acquire(False):
+            return  # the loop thread is writing a pulse: next wake-up
+        try:
+            self._next_ping_ns = now_ns + self.ping_interval_ns
+            self.send_locked(m.Ping(self._next_token()))
+        finally:
+            self.lock.release()
+
     def _next_token(self) -> int:
         self._token = (self._token + 1) & 0xFFFFFFFF
         if len(self.ping_h0) > PINGS_OUTSTANDING:
@@ -180,12 +208,26 @@ class PortWriter:
 
     def ping_due_in_s(self, now_ns: int) -> float:
         """Seconds until :meth:`maybe_ping` has something to do (the reader's read timeout is no longer)."""
-        due = self._ping_request_ns + PING_HANDOFF_NS if self._ping_request >= 0 else self._next_ping_ns
+        if PING_MODE == "between_frames":
+            due = max(self._next_ping_ns, self._window(now_ns)[0])
+        else:
+            due = self._ping_request_ns + PING_HANDOFF_NS if self._ping_request >= 0 else self._next_ping_ns
         return max(due - now_ns, 0) / 1e9
 
+    def _window(self, now_ns: int) -> tuple[int, int]:
+        """(from, to) host ns in which a PING may go out now (pulses flowing: late in this frame)."""
+        last = self._last_pulse_ns
+        if now_ns - last >= PING_HANDOFF_NS:
+            return now_ns, now_ns + PING_HANDOFF_NS  # no pulses flowing: any time
+        period = self._pulse_period_ns
+        return last + int(PING_WINDOW[0] * period), last + int(PING_WINDOW[1] * period)
+
     def maybe_ping(self, now_ns: int) -> None:
-        """(Reader thread) When a PING is due: while pulses flow, ask the next pulse write to carry it;
-        else send it now. A request no pulse has taken within ``PING_HANDOFF_NS`` is sent here."""
+        """(Reader thread) When a PING is due: while pulses flow, write it between two frames' pulses
+        (``PING_WINDOW_NS`` after the latest, without waiting for the lock), else now."""
+        if PING_MODE == "between_frames":
+            self._ping_between_frames(now_ns)
+            return
         if self._ping_request >= 0:
             if now_ns - self._ping_request_ns < PING_HANDOFF_NS:
                 return

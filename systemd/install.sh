@@ -125,7 +125,7 @@ sed -e "s#@VID@#${vid,,}#g; s#@PID@#${pid,,}#g; s#@SERIAL_MATCH@#$serial_tty#; s
 chmod 0644 "$rules"
 if [ ! -e "$root$config" ]; then
   # the rig's real-time layout (controller/realtime.py): loop thread SCHED_FIFO 50, the others below it
-  sed -e 's|^fifo_priority = 0 .*|fifo_priority = 50          # loop thread; render 45, content 40, sync 30, log 20|' \
+  sed -e 's|^fifo_priority = 0 .*|fifo_priority = 50          # the loop thread; the rest by role (docs/rig.md)|' \
       -e 's|^target = "headless" .*|target = "window"           # fullscreen on display.monitor (vpigeon-x.service)|' \
       -e "s|^monitor = \"\" .*|monitor = \"$monitor\"              # \`vpigeon display list\` (as user vpigeon, DISPLAY=$xdisplay)|" \
     "$repo/docs/example-rig.toml" > "$root$config.tmp" && mv "$root$config.tmp" "$root$config"

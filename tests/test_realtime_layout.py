@@ -8,7 +8,8 @@ import threading
 import pytest
 
 from conftest import require, require_egl
-from controller.realtime import Role, enter_realtime, leave_realtime, role_of, role_priority, thread_table
+from controller.realtime import (Role, enter_realtime, leave_realtime, role_nice, role_of, role_priority,
+                                 thread_table)
 
 LOOP_PRIORITY = 50
 
@@ -28,11 +29,15 @@ def _require_fifo():
 
 
 def test_roles_and_priorities_are_ordered():
-    order = [role_priority(r, LOOP_PRIORITY) for r in (Role.LOOP, Role.RENDER, Role.CONTENT, Role.SYNC, Role.LOG)]
-    assert order == sorted(order, reverse=True) and len(set(order)) == len(order) and min(order) >= 1
+    fifo = [role_priority(r, LOOP_PRIORITY) for r in (Role.LOOP, Role.SYNC, Role.LOG, Role.TRACKING, Role.PYTHON)]
+    assert fifo == sorted(fifo, reverse=True) and len(set(fifo)) == len(fifo) and min(fifo) >= 1
+    for heavy in (Role.RENDER, Role.CONTENT):  # CPU-heavy native work: ordinary scheduling, high weight
+        assert role_priority(heavy, LOOP_PRIORITY) == 0 and role_nice(heavy, LOOP_PRIORITY) < 0
     assert role_priority(Role.OTHER, LOOP_PRIORITY) == 0 and role_priority(Role.LOOP, 0) == 0
+    assert role_nice(Role.RENDER, 0) == 0  # no layout: nothing changed
     assert role_of("llvmpipe-3") is Role.RENDER and role_of("vpigeon-sync-reader") is Role.SYNC
-    assert role_of("vpigeon-session-log") is Role.LOG and role_of("vpigeon-control") is Role.OTHER
+    assert role_of("vpigeon-session-log") is Role.LOG and role_of("vpigeon-control", python=True) is Role.PYTHON
+    assert role_of("python:disk$0") is Role.OTHER  # a native thread we do not know: left alone
 
 
 def test_layout_of_the_loop_process(tmp_path):
@@ -61,15 +66,18 @@ def test_layout_of_the_loop_process(tmp_path):
         rows = list(deadline_rows.values())
         by_role = {}
         for r in rows:
-            role = Role.LOOP if r["tid"] == threading.get_native_id() else role_of(r["name"])
+            role = Role.LOOP if r["tid"] == threading.get_native_id() else role_of(r["name"], r["python"])
             by_role.setdefault(role, []).append(r)
-        assert {Role.LOOP, Role.RENDER, Role.SYNC, Role.LOG} <= set(by_role)
+        assert {Role.LOOP, Role.RENDER, Role.SYNC, Role.LOG, Role.PYTHON} <= set(by_role)
         for role, members in by_role.items():
             for r in members:
                 if role is Role.OTHER:
                     assert r["policy"] != os.SCHED_FIFO, r
-                else:
+                elif role_priority(role, LOOP_PRIORITY):
                     assert r["policy"] == os.SCHED_FIFO and r["priority"] == role_priority(role, LOOP_PRIORITY), r
+                else:
+                    assert r["policy"] == os.SCHED_OTHER and r["nice"] == role_nice(role, LOOP_PRIORITY), r
+        assert "vpigeon-control" in [r["name"] for r in by_role[Role.PYTHON]]
         assert all(r["comm"].startswith("llvmpipe") for r in by_role[Role.RENDER])
         assert rt.switch_interval_s == pytest.approx(0.0005)
     finally:
@@ -78,7 +86,7 @@ def test_layout_of_the_loop_process(tmp_path):
         stop.set()
         client.close()
         target.close()
-    assert all(r["policy"] != os.SCHED_FIFO for r in thread_table())  # all undone
+    assert all(r["policy"] != os.SCHED_FIFO and r["nice"] >= 0 for r in thread_table())  # all undone
 
 
 def test_content_process_runs_at_its_role(rig_bundle):
@@ -90,8 +98,8 @@ def test_content_process_runs_at_its_role(rig_bundle):
     try:
         with open(f"/proc/{content.proc.pid}/stat") as fh:
             fields = fh.read().rsplit(")", 1)[1].split()
-        assert int(fields[38]) == os.SCHED_FIFO
-        assert int(fields[37]) == role_priority(Role.CONTENT, LOOP_PRIORITY)
+        assert int(fields[38]) == os.SCHED_OTHER  # CPU-heavy: ordinary scheduling at a high weight
+        assert int(fields[16]) == role_nice(Role.CONTENT, LOOP_PRIORITY) < 0
     finally:
         content.close()
 
@@ -109,5 +117,5 @@ def test_the_daemon_logs_the_layout_it_applied(tmp_path, rig_bundle):
     rt = read_meta(session)["realtime"]
     assert rt["sched_fifo"] is True
     roles = {r["role"]: r for r in rt["threads"]}
-    assert roles["loop"]["priority"] == 50 and roles["render"]["priority"] == 45
-    assert roles["sync"]["priority"] == 30
+    assert roles["loop"]["priority"] == 50 and roles["sync"]["priority"] == 48
+    assert roles["render"]["policy"] == os.SCHED_OTHER and roles["render"]["nice"] == -10
