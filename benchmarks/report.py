@@ -58,8 +58,18 @@ def grid_slots_without_new_frame(scheduled_ns: np.ndarray, presented_ns: np.ndar
     return int(n_slots - len(np.unique(slot[slot >= 0])))
 
 
+#: RSS is compared as the median over this long a window (s) at each end: malloc's arenas make
+#: single samples swing by ~1.5 MiB either way over seconds (measured over 10-minute runs)
+MEMORY_WINDOW_S = 60.0
+
+
 def memory_figures(rss_t_ns: np.ndarray, rss_bytes: np.ndarray, warmup_s: float, peak: int) -> dict:
-    """Peak RSS, RSS after warm-up vs end, growth and slope (bytes/min) after warm-up."""
+    """Peak RSS, RSS after warm-up vs end, growth and slope (bytes/min) after warm-up.
+
+    ``growth_after_warmup_bytes`` is the median RSS of the last :data:`MEMORY_WINDOW_S`
+    minus that of the first window after the warm-up when the run holds two such
+    windows, else the last sample minus the first after the warm-up.
+    """
     after = rss_t_ns >= rss_t_ns[0] + warmup_s * 1e9
     t, r = rss_t_ns[after], rss_bytes[after]
     # ru_maxrss (the kernel's high-water mark) is synced lazily and can trail a /proc sample
@@ -68,8 +78,15 @@ def memory_figures(rss_t_ns: np.ndarray, rss_bytes: np.ndarray, warmup_s: float,
            "samples_after_warmup": int(len(r))}
     if len(r) >= 2:
         slope = np.polyfit((t - t[0]) / 60e9, r.astype(np.float64), 1)[0]
-        out.update(rss_after_warmup_bytes=int(r[0]), rss_end_bytes=int(r[-1]),
-                   growth_after_warmup_bytes=int(r[-1] - r[0]), slope_bytes_per_min=float(slope))
+        window = MEMORY_WINDOW_S * 1e9
+        if t[-1] - t[0] >= 2 * window:
+            first, last = np.median(r[t <= t[0] + window]), np.median(r[t >= t[-1] - window])
+        else:
+            first, last = r[0], r[-1]
+        out.update(rss_after_warmup_bytes=int(first), rss_end_bytes=int(last),
+                   growth_after_warmup_bytes=int(last - first), slope_bytes_per_min=float(slope),
+                   growth_measured_as="medians of the first and last minute" if t[-1] - t[0] >= 2 * window
+                   else "last sample - first sample")
     else:
         out.update(rss_after_warmup_bytes=None, rss_end_bytes=int(rss_bytes[-1]),
                    growth_after_warmup_bytes=None, slope_bytes_per_min=None)
