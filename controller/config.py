@@ -104,6 +104,7 @@ class LoopConfig:
     content_ahead: int = 16  # slots of content kept computed ahead of the schedule (> render_ahead)
     content_ring: int = 512  # content ring size (slots): how far the content may run ahead of a stalled loop
     content: str = "process"  # "process" (own process and GIL) or "inline" (the loop thread)
+    pulse_yield_us: int = 300  # the loop sleeps this long after each pulse: the kernel's I/O work gets its CPU
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,6 +221,7 @@ RULES = {
     "loop.content_ahead": Num(2, 1024, integer=True),
     "loop.content_ring": Num(16, 65536, integer=True),
     "loop.content": OneOf(("process", "inline")),
+    "loop.pulse_yield_us": Num(0, 2000, integer=True),
     "realtime.switch_interval_us": Num(50, 100_000, integer=True),
     "realtime.fifo_priority": Num(0, 99, integer=True),
     "realtime.cpu": Num(-1, 4095, integer=True),

@@ -98,6 +98,7 @@ class SessionRun:
     engine: ContentEngine | None = None  # the serial loop's engine
     content: ContentSource | None = None  # the pipeline's content source
     render_ahead: int = 0
+    pulse_yield_ns: int = 0  # the loop sleeps this long after each pulse (loop.pulse_yield_us)
     closedloop_render_ahead: int = 1  # frames rendered ahead of closed-loop slots (tracking.render_ahead)
     log: Any = None  # SessionLog or None
     stop_at: int | None = None  # first slot not to run (--seconds)

@@ -15,15 +15,17 @@ sync          ``vpigeon-sync-*``           SCHED_FIFO P - 2
 log           ``vpigeon-session-log``      SCHED_FIFO P - 4
 tracking      the tracker process          SCHED_FIFO P - 6
 python        other Python threads         SCHED_FIFO P - 8 (control socket, status)
-render        llvmpipe's ``llvmpipe-N``    SCHED_OTHER, nice -10
+render        llvmpipe's ``llvmpipe-N``    SCHED_FIFO P - 10
 content       the content process          SCHED_OTHER, nice -10
 ============  ===========================  =========================================
 
 Why (measured, docs/performance.md "The real-time layout"): a Python thread
 preempted while it holds the GIL stalls the loop thread until it runs again,
-so every Python thread of the loop process is real-time; the rasterisers and
-the content process are CPU-heavy native work, and as SCHED_FIFO they starved
-the kernel's ordinary-priority pty / USB flush work that carries the pulses.
+so every Python thread of the loop process is real-time, above the
+rasterisers; the content process is CPU-heavy with plenty of lead, and as
+SCHED_FIFO it held a CPU against the kernel's ordinary-priority pty / USB
+flush work that carries the pulses (the loop also sleeps ``loop.pulse_yield_us``
+right after each pulse, so that work gets the loop's CPU).
 
 ``sys.setswitchinterval`` is set too (default 0.5 ms): a lower-priority
 Python thread holding the GIL is asked to drop it after that long, instead of
@@ -76,14 +78,15 @@ class Policy:
     nice: int = 0
 
 
-#: The layout (the loop at priority P). Every *Python* thread of the loop process runs SCHED_FIFO,
-#: so none is ever preempted while it holds the GIL the loop thread needs next; the CPU-heavy
-#: native work -- llvmpipe's rasterisers and the content process -- runs SCHED_OTHER at nice -10,
-#: so it cannot starve the kernel's own I/O work (the pty / USB-serial flush runs in an
-#: ordinary-priority kworker: under SCHED_FIFO rasterisers a pulse waited there for milliseconds,
-#: docs/reliability.md) while it still takes ~90 % of a CPU from ordinary-priority load.
+#: The layout (the loop at priority P), measured on the 2-core VM (docs/performance.md, "The
+#: real-time layout"). Every *Python* thread of the loop process runs SCHED_FIFO above the
+#: rasterisers, so none is ever preempted while it holds the GIL the loop thread needs next;
+#: the rasterisers stay SCHED_FIFO (as SCHED_OTHER, even at nice -10, frames were not finished in
+#: time under load); the content process, CPU-heavy but with ~130 ms of lead, runs SCHED_OTHER at
+#: nice -10, so it does not hold a CPU against the kernel's own I/O work (the pty / USB-serial
+#: flush that carries the pulses runs in an ordinary-priority kworker).
 LAYOUT = {Role.LOOP: Policy(0), Role.SYNC: Policy(-2), Role.LOG: Policy(-4), Role.TRACKING: Policy(-6),
-          Role.PYTHON: Policy(-8), Role.RENDER: Policy(None, -10), Role.CONTENT: Policy(None, -10)}
+          Role.PYTHON: Policy(-8), Role.RENDER: Policy(-10), Role.CONTENT: Policy(None, -10)}
 
 #: (thread-name pattern, role): Python thread names, or the kernel's comm for native threads
 THREAD_ROLES = (("MainThread", Role.LOOP), ("vpigeon-loop", Role.LOOP), ("llvmpipe-*", Role.RENDER),

@@ -163,7 +163,8 @@ class SessionFactory:
         stop_at = int(round(float(seconds) * cfg.display.refresh_hz)) if seconds else None
         behaviour = self.resolve_behaviour(args)
         run = SessionRun(ring=ring, schedule=schedule, stop_at=stop_at, mode=Mode.parse(mode).label,
-                         start_args=dict(args), closedloop_render_ahead=cfg.tracking.render_ahead)
+                         start_args=dict(args), closedloop_render_ahead=cfg.tracking.render_ahead,
+                         pulse_yield_ns=cfg.loop.pulse_yield_us * 1000)
         if self.content is not None and cfg.loop.render_ahead > 0:
             self.content.start(mode, seed, trial, behaviour)
             run.content, run.render_ahead = self.content, cfg.loop.render_ahead

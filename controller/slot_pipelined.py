@@ -193,6 +193,8 @@ class PipelinedStepper:
             self.on_present(patch, presented)
         status = loop.device.send_pulse(k)
         pulse = loop.clock.now_ns()
+        if run.pulse_yield_ns:  # give this CPU to the kernel's work that carries the pulse (pty/USB flush)
+            loop.clock.sleep_until_ns(pulse + run.pulse_yield_ns)
         d = self.decided[k % DECIDED_CAPACITY]
         f = k % self.n_fbo
         if self.fbo_done_ns[f] == NO_TIME:

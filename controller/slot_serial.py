@@ -104,6 +104,8 @@ class SerialStepper:
             self.on_present(patch, presented)
         status = loop.device.send_pulse(k)
         pulse = clock.now_ns()
+        if run.pulse_yield_ns:  # give this CPU to the kernel's work that carries the pulse (pty/USB flush)
+            loop.clock.sleep_until_ns(pulse + run.pulse_yield_ns)
         i = run.ring.slot()
         fill_times(run.ring, i, k, model_frame, scheduled, started, pose_ready, pose_ready,
                    render_done, presented, pulse)

@@ -29,12 +29,13 @@ def _require_fifo():
 
 
 def test_roles_and_priorities_are_ordered():
-    fifo = [role_priority(r, LOOP_PRIORITY) for r in (Role.LOOP, Role.SYNC, Role.LOG, Role.TRACKING, Role.PYTHON)]
+    fifo = [role_priority(r, LOOP_PRIORITY)
+            for r in (Role.LOOP, Role.SYNC, Role.LOG, Role.TRACKING, Role.PYTHON, Role.RENDER)]
     assert fifo == sorted(fifo, reverse=True) and len(set(fifo)) == len(fifo) and min(fifo) >= 1
-    for heavy in (Role.RENDER, Role.CONTENT):  # CPU-heavy native work: ordinary scheduling, high weight
-        assert role_priority(heavy, LOOP_PRIORITY) == 0 and role_nice(heavy, LOOP_PRIORITY) < 0
+    # the content process: CPU-heavy, far ahead: ordinary scheduling at a high weight
+    assert role_priority(Role.CONTENT, LOOP_PRIORITY) == 0 and role_nice(Role.CONTENT, LOOP_PRIORITY) < 0
     assert role_priority(Role.OTHER, LOOP_PRIORITY) == 0 and role_priority(Role.LOOP, 0) == 0
-    assert role_nice(Role.RENDER, 0) == 0  # no layout: nothing changed
+    assert role_nice(Role.CONTENT, 0) == 0  # no layout: nothing changed
     assert role_of("llvmpipe-3") is Role.RENDER and role_of("vpigeon-sync-reader") is Role.SYNC
     assert role_of("vpigeon-session-log") is Role.LOG and role_of("vpigeon-control", python=True) is Role.PYTHON
     assert role_of("python:disk$0") is Role.OTHER  # a native thread we do not know: left alone
@@ -118,4 +119,4 @@ def test_the_daemon_logs_the_layout_it_applied(tmp_path, rig_bundle):
     assert rt["sched_fifo"] is True
     roles = {r["role"]: r for r in rt["threads"]}
     assert roles["loop"]["priority"] == 50 and roles["sync"]["priority"] == 48
-    assert roles["render"]["policy"] == os.SCHED_OTHER and roles["render"]["nice"] == -10
+    assert roles["render"]["policy"] == os.SCHED_FIFO and roles["render"]["priority"] == 40
