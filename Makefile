@@ -27,3 +27,8 @@ test: $(STAMP)
 
 clean:
 	rm -rf $(VENV) demo-out
+
+# rebuild controller/default_bundle from its recipe (model_export/recipe.py; docs/bundle.md)
+.PHONY: bundle
+bundle: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 nice -n 10 $(PY) -m model_export.recipe

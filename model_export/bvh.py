@@ -25,6 +25,7 @@ A BVH file holds one take, so it imports as one sequence, fully observed.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,7 +34,7 @@ from scipy.spatial.transform import Rotation
 
 from controller.kinematics import N_SEGMENTS, SEGMENTS
 from model_export.container import MocapData
-from model_export.io import from_world_poses
+from model_export.io import from_world_poses, unknown_names_error
 from vpigeon.errors import DataFormatError
 
 UNITS_TO_MM = {"m": 1000.0, "cm": 10.0, "mm": 1.0, "in": 25.4}
@@ -51,6 +52,10 @@ class Joint:
     offset: np.ndarray
     channels: list[str] = field(default_factory=list)
     first_column: int = 0
+
+
+#: files larger than this are refused before reading (the motion table is held in memory)
+MAX_BVH_BYTES = 1 << 30
 
 
 class _Tokens:
@@ -85,58 +90,73 @@ class _Tokens:
         return value
 
 
-def _parse_joint(tokens: _Tokens, name: str, parent: int, joints: list[Joint]) -> None:
+def _open_joint(tokens: _Tokens, name: str, parent: int, joints: list[Joint]) -> int:
+    """Read ``{ OFFSET x y z`` of a joint, append it; returns its index."""
     tokens.next("{")
     tokens.next("OFFSET")
-    joint = Joint(name, parent, np.array([tokens.number() for _ in range(3)]))
-    index = len(joints)
-    joints.append(joint)
-    while True:
+    joints.append(Joint(name, parent, np.array([tokens.number() for _ in range(3)])))
+    return len(joints) - 1
+
+
+def _channels(tokens: _Tokens, joint: Joint, line: int) -> None:
+    count = tokens.number()
+    if count != int(count) or not 0 <= count <= 6:
+        raise DataFormatError(f"{tokens.path}: line {line}: bad channel count {count:g} for joint {joint.name!r}")
+    joint.channels = [tokens.next() for _ in range(int(count))]
+    unknown = [c for c in joint.channels if c not in _CHANNELS]
+    if unknown:
+        raise DataFormatError(f"{tokens.path}: line {line}: unknown channel {unknown[0]!r} for joint {joint.name!r}")
+
+
+def _end_site(tokens: _Tokens) -> None:
+    tokens.next("Site")
+    tokens.next("{")
+    tokens.next("OFFSET")
+    [tokens.number() for _ in range(3)]
+    tokens.next("}")
+
+
+def _parse_joints(tokens: _Tokens, root_name: str) -> list[Joint]:
+    """The joint tree from the root's ``{``, parents first, with an explicit stack.
+
+    Iterative, so a skeleton of any depth parses (no recursion limit).
+    """
+    joints: list[Joint] = []
+    stack = [_open_joint(tokens, root_name, -1, joints)]
+    while stack:
+        joint = joints[stack[-1]]
         line = tokens.line()
         tok = tokens.next()
         if tok == "}":
-            return
-        if tok == "CHANNELS":
-            count = tokens.number()
-            if count != int(count) or not 0 <= count <= 6:
-                raise DataFormatError(f"{tokens.path}: line {line}: bad channel count {count:g} for joint {name!r}")
-            joint.channels = [tokens.next() for _ in range(int(count))]
-            unknown = [c for c in joint.channels if c not in _CHANNELS]
-            if unknown:
-                raise DataFormatError(f"{tokens.path}: line {line}: unknown channel {unknown[0]!r} for joint {name!r}")
+            stack.pop()
+        elif tok == "CHANNELS":
+            _channels(tokens, joint, line)
         elif tok == "JOINT":
-            _parse_joint(tokens, tokens.next(), index, joints)
+            stack.append(_open_joint(tokens, tokens.next(), stack[-1], joints))
         elif tok == "End":
-            tokens.next("Site")
-            tokens.next("{")
-            tokens.next("OFFSET")
-            [tokens.number() for _ in range(3)]
-            tokens.next("}")
+            _end_site(tokens)
         else:
-            raise DataFormatError(f"{tokens.path}: line {line}: unexpected {tok!r} in joint {name!r}")
+            raise DataFormatError(f"{tokens.path}: line {line}: unexpected {tok!r} in joint {joint.name!r}")
+    return joints
 
 
-def _parse_hierarchy(lines: list[str], path: Path) -> tuple[list[Joint], int]:
-    """Return the joints (parents first) and the index of the MOTION line."""
-    try:
-        motion_at = next(i for i, line in enumerate(lines) if line.strip() == "MOTION")
-    except StopIteration:
-        raise DataFormatError(f"{path}: no MOTION section (truncated or not a BVH file)") from None
-    tokens = _Tokens(lines[:motion_at], path)
+def _parse_hierarchy(lines: list[str], path: Path) -> list[Joint]:
+    """The joints (parents first) of the HIERARCHY lines, channel columns assigned."""
+    tokens = _Tokens(lines, path)
     tokens.next("HIERARCHY")
     tokens.next("ROOT")
-    joints: list[Joint] = []
-    _parse_joint(tokens, tokens.next(), -1, joints)
+    joints = _parse_joints(tokens, tokens.next())
     if tokens.i != len(tokens.items):
         raise DataFormatError(f"{path}: line {tokens.line()}: unexpected {tokens.next()!r} after the root joint")
-    names = [j.name for j in joints]
-    duplicate = next((n for n in names if names.count(n) > 1), None)
-    if duplicate:
-        raise DataFormatError(f"{path}: joint name {duplicate!r} appears twice")
+    seen: set[str] = set()
+    for j in joints:
+        if j.name in seen:
+            raise DataFormatError(f"{path}: joint name {j.name!r} appears twice")
+        seen.add(j.name)
     column = 0
     for joint in joints:
         joint.first_column, column = column, column + len(joint.channels)
-    return joints, motion_at
+    return joints
 
 
 def _parse_header_value(line: str, key: str, path: Path, number: int) -> float:
@@ -149,33 +169,115 @@ def _parse_header_value(line: str, key: str, path: Path, number: int) -> float:
         raise DataFormatError(f"{path}: line {number}: {key} value {value.strip()!r} is not a number") from None
 
 
-def _parse_motion(lines: list[str], motion_at: int, n_columns: int, path: Path) -> tuple[np.ndarray, float]:
-    """Return motion values (T, C) and the frame time (s)."""
-    if len(lines) < motion_at + 3:
-        raise DataFormatError(f"{path}: line {len(lines)}: MOTION header incomplete (truncated)")
-    n_frames = _parse_header_value(lines[motion_at + 1], "Frames", path, motion_at + 2)
-    frame_time = _parse_header_value(lines[motion_at + 2], "Frame Time", path, motion_at + 3)
+@dataclass
+class BVHHeader:
+    """What precedes the motion table: the joints, frame count and frame time.
+
+    Attributes
+    ----------
+    joints : list of Joint
+    n_frames : int
+    frame_time : float
+        Seconds.
+    first_motion_line : int
+        1-based line number of the first frame line.
+    """
+
+    joints: list
+    n_frames: int
+    frame_time: float
+    first_motion_line: int
+
+    @property
+    def n_columns(self) -> int:
+        return sum(len(j.channels) for j in self.joints)
+
+
+def _read_header(handle, path: Path) -> BVHHeader:
+    """Read the hierarchy and the MOTION header lines from an open text file."""
+    lines, number = [], 0
+    while True:
+        raw = handle.readline()
+        if not raw:
+            raise DataFormatError(f"{path}: no MOTION section (truncated or not a BVH file)")
+        number += 1
+        if raw.strip() == "MOTION":
+            break
+        lines.append(raw)
+    joints = _parse_hierarchy(lines, path)
+    header = [handle.readline() for _ in range(2)]
+    if not header[1]:
+        raise DataFormatError(f"{path}: line {number + 2}: MOTION header incomplete (truncated)")
+    n_frames = _parse_header_value(header[0], "Frames", path, number + 1)
+    frame_time = _parse_header_value(header[1], "Frame Time", path, number + 2)
     if n_frames != int(n_frames) or n_frames < 1:
-        raise DataFormatError(f"{path}: line {motion_at + 2}: Frames must be a positive integer, got {n_frames:g}")
+        raise DataFormatError(f"{path}: line {number + 1}: Frames must be a positive integer, got {n_frames:g}")
     if not (math.isfinite(frame_time) and frame_time > 0):
-        raise DataFormatError(f"{path}: line {motion_at + 3}: Frame Time must be positive, got {frame_time:g}")
-    body = [(n, line) for n, line in enumerate(lines[motion_at + 3:], start=motion_at + 4) if line.strip()]
-    if len(body) < n_frames:
-        raise DataFormatError(f"{path}: line {len(lines)}: truncated: Frames says {int(n_frames)}, "
-                              f"the file has {len(body)} frame lines")
-    values = np.empty((int(n_frames), n_columns))
-    for t, (number, line) in enumerate(body[:int(n_frames)]):
+        raise DataFormatError(f"{path}: line {number + 2}: Frame Time must be positive, got {frame_time:g}")
+    return BVHHeader(joints, int(n_frames), frame_time, number + 3)
+
+
+def read_header(path: str | Path) -> BVHHeader:
+    """The joints, frame count and frame time of a BVH file (the motion table is not read)."""
+    path = Path(path)
+    with _open_text(path) as handle:
+        return _read_header(handle, path)
+
+
+def _open_text(path: Path):
+    size = path.stat().st_size if path.is_file() else 0
+    if size > MAX_BVH_BYTES:
+        raise DataFormatError(f"{path}: the file is {size / 2**20:.0f} MiB; the BVH importer reads at most "
+                              f"{MAX_BVH_BYTES / 2**20:.0f} MiB (the motion table is held in memory)",
+                              hint="split the take into shorter files and import them one by one")
+    try:
+        return open(path, encoding="utf-8", errors="strict")
+    except OSError as exc:
+        raise DataFormatError(f"{path}: cannot read as text ({exc})") from exc
+
+
+def _bad_motion_line(handle, header: BVHHeader, path: Path) -> DataFormatError:
+    """Re-read the motion lines one by one to name the first bad one (error path only)."""
+    t, n = 0, header.first_motion_line - 1
+    for line in handle:
+        n += 1
         fields = line.split()
-        if len(fields) != n_columns:
-            raise DataFormatError(f"{path}: line {number} (frame {t}): {len(fields)} values, "
-                                  f"the hierarchy has {n_columns} channels")
+        if not fields:
+            continue
+        if len(fields) != header.n_columns:
+            return DataFormatError(f"{path}: line {n} (frame {t}): {len(fields)} values, "
+                                   f"the hierarchy has {header.n_columns} channels")
         try:
-            values[t] = [float(f) for f in fields]
+            numbers = [float(f) for f in fields]
         except ValueError:
-            raise DataFormatError(f"{path}: line {number} (frame {t}): non-numeric value") from None
-        if not np.isfinite(values[t]).all():
-            raise DataFormatError(f"{path}: line {number} (frame {t}): NaN or infinite value")
-    return values, frame_time
+            return DataFormatError(f"{path}: line {n} (frame {t}): non-numeric value")
+        if not all(math.isfinite(x) for x in numbers):
+            return DataFormatError(f"{path}: line {n} (frame {t}): NaN or infinite value")
+        t += 1
+        if t == header.n_frames:
+            break
+    return DataFormatError(f"{path}: line {n}: truncated: Frames says {header.n_frames}, "
+                           f"the file has {t} frame lines")
+
+
+def _parse_motion(handle, header: BVHHeader, path: Path) -> np.ndarray:
+    """The motion values (T, C), parsed in C by ``numpy.loadtxt`` (no per-line Python objects)."""
+    start = handle.tell()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")          # "empty input" is reported below
+            values = np.loadtxt(handle, dtype=np.float64, max_rows=header.n_frames, ndmin=2,
+                                comments=None)
+    except (ValueError, UnicodeDecodeError):
+        handle.seek(start)
+        raise _bad_motion_line(handle, header, path) from None
+    if values.shape[0] < header.n_frames or (values.size and values.shape[1] != header.n_columns):
+        handle.seek(start)
+        raise _bad_motion_line(handle, header, path)
+    if not np.isfinite(values).all():
+        handle.seek(start)
+        raise _bad_motion_line(handle, header, path)
+    return values
 
 
 def _local_transforms(joint: Joint, values: np.ndarray, is_root: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -196,31 +298,53 @@ def _local_transforms(joint: Joint, values: np.ndarray, is_root: bool) -> tuple[
     return trans, rot
 
 
-def forward_kinematics(joints: list[Joint], values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World poses of every joint, in the file's axes and units.
+def forward_kinematics(joints: list[Joint], values: np.ndarray,
+                       wanted: list[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """World poses of some joints, in the file's axes and units.
+
+    Only the wanted joints and their ancestors are computed, and a pose is
+    dropped once no wanted joint below it needs it, so memory stays
+    ``O(T x depth)`` whatever the skeleton's size.
 
     Parameters
     ----------
     joints : list of Joint, parents first
     values : ndarray of shape (T, C)
         Motion channel values.
+    wanted : list of int, optional
+        Joint indices to return (default: every joint).
 
     Returns
     -------
-    pos : ndarray of shape (T, J, 3)
-    rot : ndarray of shape (T, J, 3, 3)
+    pos : ndarray of shape (T, W, 3)
+    rot : ndarray of shape (T, W, 3, 3)
+        In the order of ``wanted``.
     """
-    T, J = values.shape[0], len(joints)
-    pos, rot = np.zeros((T, J, 3)), np.zeros((T, J, 3, 3))
-    for j, joint in enumerate(joints):
+    wanted = list(range(len(joints))) if wanted is None else list(wanted)
+    needed: set[int] = set()
+    for j in wanted:
+        while j >= 0 and j not in needed:
+            needed.add(j)
+            j = joints[j].parent
+    last_use = {}                                   # joint -> last needed child index
+    for j in sorted(needed):
+        if joints[j].parent >= 0:
+            last_use[joints[j].parent] = j
+    poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    out = {}
+    for j in sorted(needed):
+        joint = joints[j]
         trans, local = _local_transforms(joint, values, joint.parent < 0)
-        if joint.parent < 0:
-            pos[:, j], rot[:, j] = trans, local
-        else:
-            parent_rot = rot[:, joint.parent]
-            pos[:, j] = pos[:, joint.parent] + np.einsum("tij,tj->ti", parent_rot, trans)
-            rot[:, j] = parent_rot @ local
-    return pos, rot
+        if joint.parent >= 0:
+            parent_pos, parent_rot = poses[joint.parent]
+            trans, local = parent_pos + np.einsum("tij,tj->ti", parent_rot, trans), parent_rot @ local
+            if last_use.get(joint.parent) == j:
+                del poses[joint.parent]
+        poses[j] = (trans, local)
+        if j in wanted:
+            out[j] = poses[j]
+    return (np.stack([out[j][0] for j in wanted], axis=1),
+            np.stack([out[j][1] for j in wanted], axis=1))
 
 
 def _axes(up: str, path: Path) -> np.ndarray:
@@ -260,22 +384,30 @@ def load_bvh(path: str | Path, segment_map: dict[str, str], units: str = "m", up
                               hint="pass --bvh-units m|cm|mm|in")
     axes = _axes(up, path)
     try:
-        lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
+        with _open_text(path) as handle:
+            header = _read_header(handle, path)
+            idx = _segment_joints(header.joints, segment_map, path)
+            values = _parse_motion(handle, header, path)
+    except UnicodeDecodeError as exc:
         raise DataFormatError(f"{path}: cannot read as text ({exc})") from exc
-    joints, motion_at = _parse_hierarchy(lines, path)
-    names = [j.name for j in joints]
-    unknown = [f"{s}={segment_map[s]}" for s in SEGMENTS if segment_map[s] not in names]
-    if unknown:
-        raise DataFormatError(f"{path}: unknown joint(s) {', '.join(unknown)}; the file has {', '.join(names)}")
-    values, frame_time = _parse_motion(lines, motion_at, sum(len(j.channels) for j in joints), path)
-    idx = [names.index(segment_map[s]) for s in SEGMENTS]
     with np.errstate(over="ignore", invalid="ignore"):  # absurd values are reported by from_world_poses
-        pos, rot = forward_kinematics(joints, values)
-        seg_pos = np.einsum("ij,tkj->tki", axes, pos[:, idx]) * UNITS_TO_MM[units]
-        seg_rot = axes @ rot[:, idx] @ axes.T
-    valid = np.ones((values.shape[0], N_SEGMENTS), bool)
-    return from_world_poses(seg_pos, seg_rot, valid, _fps_from_frame_time(frame_time), np.zeros(1, np.int64), str(path))
+        pos, rot = forward_kinematics(header.joints, values, idx)
+        del values                                      # the motion table is no longer needed
+        seg_pos = np.einsum("ij,tkj->tki", axes, pos) * UNITS_TO_MM[units]
+        seg_rot = axes @ rot @ axes.T
+    del pos, rot
+    valid = np.ones((seg_pos.shape[0], N_SEGMENTS), bool)
+    return from_world_poses(seg_pos, seg_rot, valid, _fps_from_frame_time(header.frame_time),
+                            np.zeros(1, np.int64), str(path))
+
+
+def _segment_joints(joints: list[Joint], segment_map: dict[str, str], path: Path) -> list[int]:
+    """Joint index of each segment; an unknown name is named with the file's joints listed."""
+    index = {j.name: i for i, j in enumerate(joints)}
+    unknown = [f"{s}={segment_map[s]}" for s in SEGMENTS if segment_map[s] not in index]
+    if unknown:
+        raise unknown_names_error(path, "joint", unknown, list(index), "--segments")
+    return [index[segment_map[s]] for s in SEGMENTS]
 
 
 def write_bvh(path: str | Path, pos_mm: np.ndarray, rot: np.ndarray, fps: float,

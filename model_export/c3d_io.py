@@ -158,11 +158,13 @@ def _marker_groups(marker_map: dict[str, str], labels: list[str], path: Path) ->
         names = [n.strip() for n in marker_map[segment].split("+") if n.strip()]
         if len(names) < 3:
             raise DataFormatError(f"{path}: segment {segment!r} has {len(names)} marker(s) in the map; it needs at least 3",
-                                  hint="write e.g. body=B1+B2+B3 (origin, +x, +y side)")
+                                  hint="write e.g. body=B1,B2,B3;... (origin, +x, +y side)")
         unknown = [n for n in names if n not in index]
         if unknown:
             raise DataFormatError(f"{path}: unknown marker(s) {unknown} for segment {segment!r}; "
-                                  f"the file has {', '.join(labels)}")
+                                  f"the file has {', '.join(labels)}",
+                                  hint=f"fix --markers with labels the file has (`vpigeon info {path}` "
+                                       "lists them)")
         groups.append([index[n] for n in names])
     return groups
 
@@ -218,6 +220,21 @@ def _read_c3d(path: Path) -> _C3DContents:
     if not (np.isfinite(contents.rate) and contents.rate > 0):
         raise DataFormatError(f"{path}: POINT:RATE {contents.rate!r} is not a positive frame rate")
     return contents
+
+
+def read_summary(path: str | Path) -> tuple[list, int, float, str]:
+    """Marker labels, frame count, frame rate and units of a C3D file (the frames are not read)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            reader = c3d.Reader(handle)
+            labels = [str(s).strip() for s in reader.point_labels][:reader.point_used]
+            unit = reader.get("POINT:UNITS")
+            return (labels, int(reader.frame_count), float(reader.point_rate),
+                    unit.string_value.strip() if unit is not None else "mm")
+    except Exception as exc:  # noqa: BLE001 - the c3d package raises many types on corrupt input
+        raise DataFormatError(f"{path}: not a readable C3D file ({type(exc).__name__}: {exc})") from exc
 
 
 def _sequence_starts(raw: np.ndarray | None, n_frames: int, path: Path) -> np.ndarray:

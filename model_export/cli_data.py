@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model_export.cli_options import add_source_options, check_out_file
 from model_export.container import MocapData, save
 from model_export.io import load_any
 from vpigeon.errors import DataFormatError
@@ -27,7 +28,7 @@ def _synth_parser() -> argparse.ArgumentParser:
 def _convert_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vpigeon convert", description="Convert BVH, C3D or a container to a container.")
     ap.add_argument("input", help="input file (.bvh, .c3d or .npz)")
-    _add_source_options(ap)
+    add_source_options(ap)
     ap.add_argument("--fps", type=float, help="resample to this frame rate")
     ap.add_argument("--out", required=True, help="container to write (.npz)")
     return ap
@@ -36,26 +37,13 @@ def _convert_parser() -> argparse.ArgumentParser:
 def _info_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vpigeon info", description="Summarise a mocap file.")
     ap.add_argument("file", help=".npz container, or .bvh/.c3d with --segments/--markers")
-    _add_source_options(ap)
+    add_source_options(ap)
     return ap
 
 
-def _add_source_options(ap: argparse.ArgumentParser) -> None:
-    """The options that say how to read a BVH or C3D file (shared by convert and info)."""
-    group = ap.add_mutually_exclusive_group()
-    group.add_argument("--segments", help="BVH joints: body=Hips,head=Head,left_foot=LeftFoot,right_foot=RightFoot")
-    group.add_argument("--markers", help="C3D markers, >= 3 per segment (origin, +x, +y side, ...): body=A+B+C,...")
-    ap.add_argument("--bvh-units", default="m", choices=("m", "cm", "mm", "in"), help="BVH length unit (default m)")
-    ap.add_argument("--bvh-up", default="y", choices=("y", "z"), help="BVH up axis (default y)")
-
-
 def _check_out(path: str) -> Path:
-    out = Path(path)
-    if out.suffix.lower() != ".npz":
-        raise DataFormatError(f"{out}: the container must be written as .npz", hint="name the output FILE.npz")
-    if not out.parent.is_dir():
-        raise DataFormatError(f"{out}: folder {out.parent} does not exist", hint="create the folder first")
-    return out
+    """The container path to write: ``.npz``; its folder is created (parents made)."""
+    return check_out_file(Path(path), ".npz")
 
 
 def run_synth(argv: list[str]) -> int:
@@ -112,9 +100,46 @@ def describe(data: MocapData) -> str:
     return "\n".join(lines)
 
 
+def describe_source(path: Path) -> str | None:
+    """What a BVH or C3D file holds before any map is given: joints or marker labels.
+
+    Returns None for other files (a container needs no map).
+    """
+    suffix = path.suffix.lower()
+    if suffix == ".bvh":
+        from model_export.bvh import _fps_from_frame_time, read_header
+        header = read_header(path)
+        depth: list[int] = []
+        for j in header.joints:
+            depth.append(0 if j.parent < 0 else depth[j.parent] + 1)
+        lines = [f"source:    {path} (BVH, no --segments given)",
+                 f"frames:    {header.n_frames} ({header.n_frames * header.frame_time:.1f} s)",
+                 f"fps:       {_fps_from_frame_time(header.frame_time):g}",
+                 f"joints:    {len(header.joints)}"]
+        lines += [f"  {'  ' * min(d, 20)}{j.name} ({len(j.channels)} channels)"
+                  for j, d in zip(header.joints, depth)]
+        lines.append("map:       pass --segments body=JOINT,head=JOINT,left_foot=JOINT,right_foot=JOINT")
+        return "\n".join(lines)
+    if suffix == ".c3d":
+        from model_export.c3d_io import read_summary
+        labels, n_frames, rate, unit = read_summary(path)
+        return "\n".join([f"source:    {path} (C3D, no --markers given)",
+                          f"frames:    {n_frames} ({n_frames / rate:.1f} s)", f"fps:       {rate:g}",
+                          f"units:     {unit}", f"markers:   {len(labels)}",
+                          *(f"  {label}" for label in labels),
+                          "map:       pass --markers 'body=M1,M2,M3;head=...;left_foot=...;right_foot=...'"])
+    return None
+
+
 def run_info(argv: list[str]) -> int:
-    """``vpigeon info FILE``."""
+    """``vpigeon info FILE``: a summary; for BVH/C3D without a map, the joints or markers."""
     args = _info_parser().parse_args(argv)
+    path = Path(args.file)
+    if args.segments is None and args.markers is None and path.is_file():
+        listing = describe_source(path)
+        if listing is not None:
+            print(listing)
+            return 0
     data = load_any(args.file, segments=args.segments, markers=args.markers,
                     bvh_units=args.bvh_units, bvh_up=args.bvh_up)
     print(describe(data))

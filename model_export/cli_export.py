@@ -19,6 +19,11 @@ def _parser(prog: str) -> argparse.ArgumentParser:
                    help="Gibbs iterations per generated frame (default: model.json 'gibbs', else 30)")
     p.add_argument("--fillin-iters", type=int, default=DEFAULT_FILLIN_ITERS,
                    help=f"conjugate-gradient iterations of the fill-in graph (default {DEFAULT_FILLIN_ITERS})")
+    p.add_argument("--final", choices=("mean", "sample"),
+                   help="end of the 2-layer Gibbs chain: mean (a final mean-field step, the original "
+                        "code) or sample (the last Gibbs state); default: model.json "
+                        "'generation.final', else mean")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
@@ -30,6 +35,7 @@ def main(argv: list[str]) -> int:
 
     gibbs = args.gibbs or int(load_model(args.model).meta.get("gibbs", DEFAULT_GIBBS))
     export_model_dir(args.model, args.out, gibbs=gibbs, fillin_iters=args.fillin_iters,
-                     weights=args.weights, int8=args.int8)
+                     weights=args.weights, int8=args.int8, progress=not args.quiet,
+                     final=args.final)
     print(load_bundle(args.out).summary())
     return 0

@@ -24,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+from tqdm.auto import tqdm
 
 import vpigeon
-from model_export.inference import DEFAULT_GIBBS, layer1_hidden_history, load_model
+from model_export.inference import (DEFAULT_GIBBS, generation_final, layer1_hidden_history,
+                                    load_model)
 from model_export.onnx_graphs import (DEFAULT_FILLIN_ITERS, IR_VERSION, OPSET,
                                       build_fillin, build_generate_1layer, build_generate_2layer)
 from vpigeon.errors import BundleError
@@ -62,20 +64,26 @@ def seed_arrays(model) -> dict[str, np.ndarray]:
 
 
 def build_graphs(model, gibbs: int = DEFAULT_GIBBS, fillin_iters: int = DEFAULT_FILLIN_ITERS,
-                 weights: str = "float16", int8: bool = False) -> dict[str, onnx.ModelProto]:
+                 weights: str = "float16", int8: bool = False,
+                 progress: bool = False) -> dict[str, onnx.ModelProto]:
     """``{"generate": ..., "fillin": ...}`` for a 1- or 2-layer model.
 
     With ``int8`` (2-layer models only) also ``"generate_int8"``: the same step
     with layer 2 in int8, the runtime's fast path (docs/performance.md).
     """
     dtype = _WEIGHT_DTYPES[weights]
-    build_gen = build_generate_1layer if model.layer2 is None else build_generate_2layer
-    graphs = {"generate": build_gen(model, gibbs, dtype),
-              "fillin": build_fillin(model, fillin_iters, dtype)}
+    if int8 and model.layer2 is None:
+        raise BundleError("--int8 applies to 2-layer models only", hint="drop --int8")
+    final = generation_final(model)
+    builders = {"generate": (lambda: build_generate_1layer(model, gibbs, dtype)) if model.layer2 is None
+                else (lambda: build_generate_2layer(model, gibbs, dtype, final=final)),
+                "fillin": lambda: build_fillin(model, fillin_iters, dtype)}
     if int8:
-        if model.layer2 is None:
-            raise BundleError("--int8 applies to 2-layer models only", hint="drop --int8")
-        graphs["generate_int8"] = build_generate_2layer(model, gibbs, dtype, int8=True)
+        builders["generate_int8"] = lambda: build_generate_2layer(model, gibbs, dtype, int8=True,
+                                                                  final=final)
+    graphs = {}
+    for name in tqdm(builders, desc="export", unit="graph", disable=not progress, dynamic_ncols=True):
+        graphs[name] = builders[name]()
     return graphs
 
 
@@ -97,11 +105,14 @@ def bundle_manifest(model, graphs: dict, files: dict[str, bytes], gibbs: int,
                  "order": l1.order, "order2": None if l2 is None else l2.order,
                  "gibbs": gibbs, "fillin_iters": fillin_iters},
         "init_scale": model.init_scale, "fps": float(meta.get("fps", 120.0)),
+        "generation": {"final": generation_final(model) if l2 is not None else "mean"},
         "segments": list(meta.get("segments", SEGMENTS)),
         "norm": {"mean": [float(x) for x in model.norm_mean], "std": [float(x) for x in model.norm_std]},
         "weights_dtype": weights,
         "training_data_sha256": meta.get("data_sha256", meta.get("data_hash")),
         "model_sha256": model_sha256,
+        "training": {"command": meta.get("command"), "data_sources": meta.get("sources"),
+                     "code_commit": meta.get("code_commit")},
         "graphs": {name: {"file": f"{name}.onnx", **_graph_io(m)} for name, m in graphs.items()},
         "seed": {"file": "seed.npz"},
         "files": {name: {"sha256": sha256_bytes(data), "bytes": len(data)} for name, data in files.items()},
@@ -115,6 +126,10 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
 
 
 def _write_atomically(out_dir: Path, files: dict[str, bytes]) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise BundleError(f"--out {out_dir} exists and is a file, not a bundle folder",
+                          hint="choose a new --out folder, or move the file away")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_dir.with_name(out_dir.name + ".tmp-export")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -131,13 +146,18 @@ def _write_atomically(out_dir: Path, files: dict[str, bytes]) -> None:
 
 def export_model(model, out_dir: str | Path, gibbs: int = DEFAULT_GIBBS,
                  fillin_iters: int = DEFAULT_FILLIN_ITERS, weights: str = "float16",
-                 model_sha256: str | None = None, int8: bool = False) -> dict:
+                 model_sha256: str | None = None, int8: bool = False,
+                 progress: bool = False) -> dict:
     """Write the bundle of ``model`` (a ``CRBMModel``) into ``out_dir``; returns the manifest."""
     if weights not in _WEIGHT_DTYPES:
         raise BundleError(f"unknown weight storage {weights!r}", hint="use float16 or float32")
     if model.layer1.n_visible != len(SEGMENTS) * 6:
         raise BundleError(f"model has {model.layer1.n_visible} visible dims; a rig bundle needs 24")
-    graphs = build_graphs(model, gibbs, fillin_iters, weights, int8)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise BundleError(f"--out {out} exists and is a file, not a bundle folder",
+                          hint="choose a new --out folder, or move the file away")
+    graphs = build_graphs(model, gibbs, fillin_iters, weights, int8, progress)
     files = {f"{name}.onnx": m.SerializeToString() for name, m in graphs.items()}
     files["seed.npz"] = _npz_bytes(seed_arrays(model))
     manifest = bundle_manifest(model, graphs, files, gibbs, fillin_iters, weights, model_sha256)
@@ -146,8 +166,15 @@ def export_model(model, out_dir: str | Path, gibbs: int = DEFAULT_GIBBS,
     return manifest
 
 
-def export_model_dir(model_dir: str | Path, out_dir: str | Path, **kwargs) -> dict:
-    """Load ``model_dir`` (``vpigeon train --out``) and export it; returns the manifest."""
+def export_model_dir(model_dir: str | Path, out_dir: str | Path, final: str | None = None,
+                     **kwargs) -> dict:
+    """Load ``model_dir`` (``vpigeon train --out``) and export it; returns the manifest.
+
+    ``final`` overrides the model's ``generation.final`` (how a 2-layer step
+    ends its Gibbs chain).
+    """
     model = load_model(model_dir)
+    if final is not None:
+        model.meta = {**model.meta, "generation": {**model.meta.get("generation", {}), "final": final}}
     npz = Path(model_dir) / "model.npz"
     return export_model(model, out_dir, model_sha256=sha256_bytes(npz.read_bytes()), **kwargs)

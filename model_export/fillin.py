@@ -22,6 +22,8 @@ Methods:
   is the paper's first method (generate, replace only missing dims).
 - :class:`ARFill`, :class:`NNFill`: the baselines of
   :mod:`model_export.baselines`.
+- :class:`LastFill`: copy the missing dims from the previous frame (the
+  trivial baseline every model has to beat).
 """
 
 from __future__ import annotations
@@ -192,6 +194,22 @@ class ARFill:
 
     def fill(self, context, v_partial, known, rng=None):
         return self.ar.fill_in(context, v_partial, known)
+
+
+class LastFill:
+    """Copy-last-frame baseline: missing dims keep the previous frame's values (deterministic)."""
+
+    stochastic = False
+    history = 1
+
+    def __init__(self, name: str = "last"):
+        self.name = name
+
+    def prepare(self, window):
+        return window[:, -1]
+
+    def fill(self, context, v_partial, known, rng=None):
+        return np.where(known, v_partial, context)
 
 
 class NNFill:

@@ -90,13 +90,36 @@ def data_hash(datasets) -> str:
     return digest.hexdigest()
 
 
-def prepare_training_data(datasets) -> TrainingData:
-    """Concatenate containers, drop incomplete frames, z-score.
+#: how the visible dims are scaled: name -> exponent of the AR innovation std (see below)
+NORM_SCALES = {"zscore": 0.0, "sqrt": 0.5, "innovation": 1.0}
+
+
+def innovation_std(frames_norm: np.ndarray, starts: np.ndarray, order: int,
+                   ridge: float = 1e-3) -> np.ndarray:
+    """Per-dim std (V,) of the AR(order) one-step residual of z-scored frames.
+
+    The part of each dim the past does not predict; with sigma fixed to 1,
+    scaling by it makes the Gaussian units' unit variance the size of that
+    part (docs/results.md, "Normalisation").
+    """
+    resid = np.sqrt(np.diag(fit_ar(frames_norm, starts, order, ridge).resid_cov))
+    return np.clip(resid, 1e-3, 1.0)
+
+
+def prepare_training_data(datasets, norm: str = "zscore", order: int = 12) -> TrainingData:
+    """Concatenate containers, drop incomplete frames, normalise.
 
     Parameters
     ----------
     datasets : list of MocapData
         Same fps.
+    norm : {"zscore", "sqrt", "innovation"}
+        ``zscore`` (the paper): ``(x - mean) / std``. ``innovation``: the
+        std is further multiplied by :func:`innovation_std` (AR(``order``)
+        residual std of the z-scored dim), so a dim's one-step unpredictable
+        part has unit size; ``sqrt`` by its square root.
+    order : int
+        AR order of the innovation scale (the model's order).
     """
     fps = {float(d.fps) for d in datasets}
     if len(fps) != 1:
@@ -111,6 +134,11 @@ def prepare_training_data(datasets) -> TrainingData:
     frames = np.concatenate(pieces)
     mean, std = normalize.fit(frames)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    if norm not in NORM_SCALES:
+        raise ModelError(f"unknown normalisation {norm!r}", hint=f"use one of {', '.join(NORM_SCALES)}")
+    if NORM_SCALES[norm]:
+        scale = innovation_std(normalize.apply(frames, mean, std), starts, order)
+        std = std * scale ** NORM_SCALES[norm]
     return TrainingData(normalize.apply(frames, mean, std), starts, mean, std, fps.pop(),
                         data_hash(datasets), [d.source for d in datasets])
 
@@ -160,6 +188,21 @@ def train_stack(data: TrainingData, configs: list, seed: int, out: Path, prefix:
                                                               sequence_starts=starts))
             visible = "binary"
     return layers, histories
+
+
+def code_commit() -> str | None:
+    """``git`` commit of the code that trains (``+dirty`` if files differ), None outside git."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty else "")
 
 
 def versions() -> dict:
@@ -221,10 +264,12 @@ def load_baselines(model_dir: str | Path) -> Baselines:
 
 
 def layer_configs(n_layers: int, base: TrainConfig, hidden2: int | None, order2: int | None,
-                  epochs2: int | None) -> list:
+                  epochs2: int | None, lr_A2: float | None = None, lr2: float | None = None) -> list:
     """TrainConfig per layer; layer 2 inherits what is not given."""
     if n_layers == 1:
         return [base]
     return [base, replace(base, hidden=hidden2 or base.hidden,
                           order=base.order if order2 is None else order2,
-                          epochs=epochs2 or base.epochs)]
+                          epochs=epochs2 or base.epochs,
+                          lr_A=base.lr_A if lr_A2 is None else lr_A2,
+                          lr=base.lr if lr2 is None else lr2)]

@@ -63,8 +63,17 @@ def _progress(name: str, series: np.ndarray) -> np.ndarray:
 
 def detect_phases(progress: np.ndarray, fps: float, smooth_s: float = 0.1,
                   min_gap_s: float = 0.15, prominence: float = 0.3,
-                  edge_fraction: float = 0.25) -> np.ndarray:
+                  edge_fraction: float = 0.35) -> np.ndarray:
     """Label each frame hold / thrust / unassigned from 2nd-derivative extrema.
+
+    A thrust is found by its core, a maximum of the second derivative ``d2``
+    (the head accelerates) followed by a minimum (it decelerates), and then
+    widened to the **whole thrust**: back from the maximum while
+    ``d2 > level`` and on from the minimum while ``d2 < -level``, with
+    ``level = edge_fraction * max(d2[max], -d2[min])``, i.e. from where the
+    head starts to accelerate to where it has stopped. The frames between two thrusts are
+    a hold. Frames before the first and after the last detected extremum, and
+    between extrema that do not pair, are unassigned.
 
     Parameters
     ----------
@@ -78,9 +87,7 @@ def detect_phases(progress: np.ndarray, fps: float, smooth_s: float = 0.1,
     prominence : float
         Minimum peak prominence, as a fraction of the std of the derivative.
     edge_fraction : float
-        A hold stretch (minimum -> maximum) is trimmed to where
-        ``|d2| <= edge_fraction * max(|d2|)`` of its two extrema: the head
-        has levelled off; trimmed frames stay unassigned.
+        Where a thrust begins and ends, as a fraction of its extrema.
 
     Returns
     -------
@@ -98,15 +105,37 @@ def detect_phases(progress: np.ndarray, fps: float, smooth_s: float = 0.1,
     maxima, _ = find_peaks(d2, distance=gap, prominence=scale)
     minima, _ = find_peaks(-d2, distance=gap, prominence=scale)
     events = _alternating(sorted([(i, 1) for i in maxima] + [(i, -1) for i in minima]), d2)
-    for (a, kind_a), (b, kind_b) in zip(events[:-1], events[1:]):
-        if kind_a == 1:
-            labels[a:b] = THRUST
-            continue
-        level = edge_fraction * max(abs(d2[a]), abs(d2[b]))
-        flat = np.flatnonzero(np.abs(d2[a:b]) <= level)
-        if flat.size:
-            labels[a + flat[0]:a + flat[-1] + 1] = HOLD
+    thrusts = _whole_thrusts(events, d2, edge_fraction)
+    for a, b in thrusts:
+        labels[a:b] = THRUST
+    for (_, end), (start, _) in zip(thrusts[:-1], thrusts[1:]):
+        labels[end:start] = HOLD
     return labels
+
+
+def _whole_thrusts(events: list, d2: np.ndarray, edge_fraction: float) -> list:
+    """``(start, stop)`` of each thrust: a max -> min pair of ``events``, widened to its edges.
+
+    Holds lie between consecutive thrusts, so only thrusts whose neighbours
+    are thrusts one event pair away bound a hold; a thrust never grows past
+    the neighbouring events.
+    """
+    out = []
+    for j, (a, kind) in enumerate(events[:-1]):
+        if kind != 1:
+            continue
+        b = events[j + 1][0]
+        lo = events[j - 1][0] if j > 0 else 0
+        hi = events[j + 2][0] if j + 2 < len(events) else len(d2) - 1
+        level = edge_fraction * max(d2[a], -d2[b])
+        start = a
+        while start > lo and d2[start - 1] > level:
+            start -= 1
+        stop = b + 1
+        while stop <= hi and d2[stop] < -level:
+            stop += 1
+        out.append((start, stop))
+    return out
 
 
 def _alternating(events: list, d2: np.ndarray) -> list:

@@ -14,6 +14,7 @@ is ``(N2 + N, V)`` in time order (oldest first). All frames are normalised.
 from __future__ import annotations
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from model_export.crbm import dynamic_biases, hidden_probs, past_matrix, sig
 from model_export.params import (CRBMModel, CRBMParams, init_params, load_model,  # noqa: F401
@@ -22,7 +23,11 @@ from vpigeon.errors import ModelError
 
 __all__ = ["CRBMModel", "CRBMParams", "init_params", "load_model", "save_model",
            "generate_step_1layer", "generate_step_2layer", "generate_1layer",
-           "generate_2layer", "generate", "layer1_hidden_history", "DEFAULT_GIBBS"]
+           "generate_2layer", "generate", "generate_batch", "generation_final",
+           "layer1_hidden_history", "DEFAULT_GIBBS", "GENERATION_FINALS"]
+
+#: how a 2-layer generation step ends its Gibbs chain (generate_step_2layer)
+GENERATION_FINALS = ("mean", "sample")
 
 #: Gibbs iterations per generated frame (Taylor et al.)
 DEFAULT_GIBBS = 30
@@ -70,8 +75,13 @@ def generate_step_1layer(params, v_past: np.ndarray, u: np.ndarray, z: np.ndarra
 
 
 def generate_step_2layer(params: CRBMModel, v_past: np.ndarray, h1_past: np.ndarray,
-                         u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                         u: np.ndarray, final: str = "mean") -> tuple[np.ndarray, np.ndarray]:
     """One 2-layer generation step: Gibbs in the top two layers, one down-pass.
+
+    ``final="mean"`` (the original code) ends the Gibbs chain with a
+    mean-field step ``h1 = sig(sig(h1 W2 + bh2) W2^T + bv2)``; ``"sample"``
+    keeps the last Gibbs state ``h1 = sig(h2_K W2^T + bv2)``, so the
+    top-layer noise reaches the frame (docs/results.md measures both).
 
     Parameters
     ----------
@@ -83,6 +93,7 @@ def generate_step_2layer(params: CRBMModel, v_past: np.ndarray, h1_past: np.ndar
         Layer-1 hidden probabilities of past frames, lag 1 first.
     u : ndarray of shape (K, H2)
         Uniforms in [0, 1).
+    final : {"mean", "sample"}
 
     Returns
     -------
@@ -100,8 +111,9 @@ def generate_step_2layer(params: CRBMModel, v_past: np.ndarray, h1_past: np.ndar
         p2 = sig(h1 @ l2.W + bh2)
         h2 = (u[k] < p2).astype(h1.dtype)
         h1 = sig(h2 @ l2.W.T + bv2)
-    p2 = sig(h1 @ l2.W + bh2)
-    h1 = sig(p2 @ l2.W.T + bv2)
+    if final == "mean":
+        p2 = sig(h1 @ l2.W + bh2)
+        h1 = sig(p2 @ l2.W.T + bv2)
     v = h1 @ l1.W.T + l1.b_v + v_past.ravel() @ l1.A
     return v, h1
 
@@ -166,6 +178,11 @@ def generate_1layer(params, n_frames: int, seed_history: np.ndarray, rng: np.ran
     return out
 
 
+def generation_final(model: CRBMModel) -> str:
+    """The model's final Gibbs step: ``model.json`` ``generation.final``, else "mean"."""
+    return str(model.meta.get("generation", {}).get("final", "mean"))
+
+
 def generate_2layer(model: CRBMModel, n_frames: int, seed_history: np.ndarray,
                     rng: np.random.Generator, gibbs: int = DEFAULT_GIBBS) -> np.ndarray:
     """Generate ``n_frames`` normalised frames with a 2-layer model.
@@ -190,7 +207,8 @@ def generate_2layer(model: CRBMModel, n_frames: int, seed_history: np.ndarray,
     v_past = seed[-N:][::-1].copy()
     out = np.empty((n_frames, V))
     for t in range(n_frames):
-        v, h1 = generate_step_2layer(model, v_past, h1_past, rng.random((gibbs, l2.n_hidden)))
+        v, h1 = generate_step_2layer(model, v_past, h1_past, rng.random((gibbs, l2.n_hidden)),
+                                     generation_final(model))
         out[t] = v
         v_past[1:] = v_past[:-1].copy()
         v_past[0] = v
@@ -206,3 +224,65 @@ def generate(model: CRBMModel, n_frames: int, rng: np.random.Generator,
     if model.layer2 is None:
         return generate_1layer(model.layer1, n_frames, seed, rng, gibbs, model.init_scale)
     return generate_2layer(model, n_frames, seed, rng, gibbs)
+
+
+def generate_batch(model: CRBMModel, n_frames: int, n_runs: int, rng: np.random.Generator,
+                   gibbs: int = DEFAULT_GIBBS, seed_history: np.ndarray | None = None,
+                   progress: bool = False) -> np.ndarray:
+    """``n_runs`` independent generations at once, each as :func:`generate` computes it.
+
+    The runs share the start (``seed_history``, default the model's) and differ
+    only in their noise, drawn from ``rng`` for all runs together, so a run's
+    frames depend on ``n_runs`` as well as on the seed. Batching makes every
+    product a matrix product (the evaluation's realism section uses it).
+
+    Returns
+    -------
+    frames : ndarray of shape (n_runs, n_frames, V)
+        Normalised frames.
+    """
+    l1, l2 = model.layer1, model.layer2
+    N, V = l1.order, l1.n_visible
+    seed = _check_seed(model.seed_history if seed_history is None else seed_history,
+                       model.history_frames, V)
+    dtype = l1.W.dtype
+    v_past = np.repeat(seed[-N:][::-1].reshape(1, -1), n_runs, axis=0).astype(dtype)  # (R, N*V)
+    if l2 is not None:
+        h1 = layer1_hidden_history(l1, seed.astype(dtype))[::-1].reshape(1, -1)  # (1, N2*H1)
+        h_past = np.repeat(h1, n_runs, axis=0)
+    out = np.empty((n_runs, n_frames, V))
+    for t in tqdm(range(n_frames), desc="generate", unit="frame", disable=not progress,
+                  dynamic_ncols=True, mininterval=1.0):
+        if l2 is None:
+            v = _batch_step_1layer(l1, v_past, rng, gibbs, model.init_scale)
+        else:
+            v, h = _batch_step_2layer(model, v_past, h_past, rng, gibbs, generation_final(model))
+            h_past = np.concatenate([h, h_past[:, :-l1.n_hidden]], axis=1)
+        out[:, t] = v
+        v_past = np.concatenate([v, v_past[:, :-V]], axis=1)
+    return out
+
+
+def _batch_step_1layer(layer: CRBMParams, past: np.ndarray, rng, gibbs: int,
+                       init_scale: float) -> np.ndarray:
+    """:func:`generate_step_1layer` for a batch of pasts (R, N*V); returns v (R, V)."""
+    bv, bh = layer.b_v + past @ layer.A, layer.b_h + past @ layer.B
+    v = past[:, :layer.n_visible] + init_scale * rng.standard_normal(bv.shape, dtype=bv.dtype)
+    for _ in range(gibbs):
+        p = sig(v @ layer.W + bh)
+        v = (rng.random(p.shape, dtype=p.dtype) < p).astype(p.dtype) @ layer.W.T + bv
+    return sig(v @ layer.W + bh) @ layer.W.T + bv
+
+
+def _batch_step_2layer(model: CRBMModel, v_past: np.ndarray, h_past: np.ndarray, rng,
+                       gibbs: int, final: str = "mean") -> tuple[np.ndarray, np.ndarray]:
+    """:func:`generate_step_2layer` for a batch: pasts (R, N*V), (R, N2*H1); returns v, h1."""
+    l1, l2 = model.layer1, model.layer2
+    bv2, bh2 = l2.b_v + h_past @ l2.A, l2.b_h + h_past @ l2.B
+    h1 = h_past[:, :l1.n_hidden]
+    for _ in range(gibbs):
+        p2 = sig(h1 @ l2.W + bh2)
+        h1 = sig((rng.random(p2.shape, dtype=p2.dtype) < p2).astype(p2.dtype) @ l2.W.T + bv2)
+    if final == "mean":
+        h1 = sig(sig(h1 @ l2.W + bh2) @ l2.W.T + bv2)
+    return h1 @ l1.W.T + l1.b_v + v_past @ l1.A, h1

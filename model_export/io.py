@@ -9,6 +9,7 @@ pigeon.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -19,39 +20,87 @@ from model_export.resample import fill_gaps
 from vpigeon.errors import DataFormatError
 
 SUPPORTED = (".npz", ".bvh", ".c3d")
+log = logging.getLogger(__name__)
 
 
 def parse_map(text: str, what: str) -> dict[str, str]:
-    """Parse ``body=X,head=Y,left_foot=Z,right_foot=W`` into a dict.
+    """Parse a segment map into a dict, one entry per segment.
+
+    Accepted forms (pairs separated by ``;`` or ``,``; a marker list by ``,``
+    inside a ``;``-separated map, or by ``+``)::
+
+        body=Hips,head=Head,left_foot=LeftFoot,right_foot=RightFoot
+        body=B1,B2,B3;head=H1,H2,H3;left_foot=L1,L2,L3;right_foot=R1,R2,R3
+        body=B1+B2+B3,head=H1+H2+H3,left_foot=L1+L2+L3,right_foot=R1+R2+R3
 
     Parameters
     ----------
     text : str
-        Comma-separated ``segment=value`` pairs, one per segment.
     what : str
         Named in errors (``--segments`` or ``--markers``).
 
     Returns
     -------
     dict
-        Segment name -> value (joint name, or ``+``-joined marker names).
+        Segment name -> value: the joint name, or ``+``-joined marker names.
     """
-    pairs = [p.strip() for p in text.split(",") if p.strip()]
-    result: dict[str, str] = {}
-    for pair in pairs:
-        name, sep, value = pair.partition("=")
-        name, value = name.strip(), value.strip()
-        if not sep or not value:
-            raise DataFormatError(f"{what}: {pair!r} is not of the form segment=NAME",
+    result: dict[str, list[str]] = {}
+    current = None
+    for item in (t.strip() for t in text.replace(";", ",").split(",")):
+        if not item:
+            continue
+        name, sep, value = item.partition("=")
+        if not sep:
+            if current is None:
+                raise DataFormatError(f"{what}: {item!r} is not of the form segment=NAME",
+                                      hint="write e.g. body=Hips,head=Head,left_foot=LeftFoot,right_foot=RightFoot")
+            result[current] += [v.strip() for v in item.split("+") if v.strip()]
+            continue
+        current, value = name.strip(), value.strip()
+        if not value:
+            raise DataFormatError(f"{what}: {item!r} is not of the form segment=NAME",
                                   hint="write e.g. body=Hips,head=Head,left_foot=LeftFoot,right_foot=RightFoot")
-        if name not in SEGMENTS:
-            raise DataFormatError(f"{what}: unknown segment {name!r}; segments are {', '.join(SEGMENTS)}")
-        result[name] = value
+        if current not in SEGMENTS:
+            raise DataFormatError(f"{what}: unknown segment {current!r}; segments are {', '.join(SEGMENTS)}",
+                                  hint="name one entry per segment: body, head, left_foot, right_foot")
+        result[current] = [v.strip() for v in value.split("+") if v.strip()]
     missing = [s for s in SEGMENTS if s not in result]
     if missing:
         raise DataFormatError(f"{what}: no entry for segment(s) {', '.join(missing)}",
                               hint="name one entry per segment: body, head, left_foot, right_foot")
-    return result
+    return {k: "+".join(v) for k, v in result.items()}
+
+
+def unknown_names_error(path, what: str, unknown: list[str], available: list[str],
+                        option: str) -> DataFormatError:
+    """The error for map entries the file does not have: names them and lists the file's."""
+    shown = ", ".join(available[:200]) + (f", ... ({len(available)} in all)" if len(available) > 200 else "")
+    return DataFormatError(f"{path}: unknown {what}(s) {', '.join(unknown)}; the file has {shown}",
+                           hint=f"fix {option} with names the file has (`vpigeon info {path}` lists them)")
+
+
+#: plausible median body-to-foot distances of a walking animal, mm (2 m and 5 mm)
+PLAUSIBLE_FOOT_DISTANCE_MM = (5.0, 2000.0)
+
+
+def check_scale(data: MocapData, option_hint: str) -> str | None:
+    """A warning (logged, and returned) when the skeleton's scale is implausible.
+
+    The median body-to-foot distance over frames and both feet should lie in
+    :data:`PLAUSIBLE_FOOT_DISTANCE_MM`; outside it the units are most likely
+    wrong (a file in cm read as m gives 10x).
+    """
+    if data.world_pos_mm is None or data.n_frames == 0:
+        return None
+    dist = np.linalg.norm(data.world_pos_mm[:, 2:4] - data.world_pos_mm[:, :1], axis=-1)
+    median = float(np.median(dist))
+    lo, hi = PLAUSIBLE_FOOT_DISTANCE_MM
+    if lo <= median <= hi:
+        return None
+    message = (f"warning: {data.source}: the median body-to-foot distance is {median:.4g} mm, outside "
+               f"{lo:g} mm to {hi:g} mm; the length unit is probably wrong ({option_hint})")
+    log.warning(message)
+    return message
 
 
 def mask_from_valid(valid: np.ndarray, sequence_starts: np.ndarray) -> np.ndarray:
@@ -148,7 +197,8 @@ def load_any(path: str | Path, segments: str | None = None, markers: str | None 
     segments : str, optional
         BVH segment map, e.g. ``body=Hips,head=Head,left_foot=LeftFoot,right_foot=RightFoot``.
     markers : str, optional
-        C3D marker map, e.g. ``body=B1+B2+B3,head=H1+H2+H3,...`` (>= 3 per segment).
+        C3D marker map, e.g. ``body=B1,B2,B3;head=H1,H2,H3;...`` or
+        ``body=B1+B2+B3,head=H1+H2+H3,...`` (>= 3 per segment).
     fps : float, optional
         Resample to this frame rate.
     bvh_units : str
@@ -173,15 +223,19 @@ def load_any(path: str | Path, segments: str | None = None, markers: str | None 
     elif suffix == ".bvh":
         if segments is None:
             raise DataFormatError(f"{path}: a BVH file needs a segment map",
-                                  hint="pass --segments body=JOINT,head=JOINT,left_foot=JOINT,right_foot=JOINT")
+                                  hint="pass --segments body=JOINT,head=JOINT,left_foot=JOINT,right_foot=JOINT "
+                                       "(`vpigeon info FILE` lists the joints)")
         from model_export.bvh import load_bvh
         data = load_bvh(path, parse_map(segments, "--segments"), units=bvh_units, up=bvh_up)
+        check_scale(data, f"read with --bvh-units {bvh_units}; try another --bvh-units")
     else:
         if markers is None:
             raise DataFormatError(f"{path}: a C3D file needs a marker map",
-                                  hint="pass --markers body=M1+M2+M3,head=...,left_foot=...,right_foot=...")
+                                  hint="pass --markers 'body=M1,M2,M3;head=...;left_foot=...;right_foot=...' "
+                                       "(`vpigeon info FILE` lists the markers)")
         from model_export.c3d_io import load_c3d
         data = load_c3d(path, parse_map(markers, "--markers"))
+        check_scale(data, "check the file's POINT:UNITS")
     if fps is not None:
         from model_export.resample import resample
         data = resample(data, fps)

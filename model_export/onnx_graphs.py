@@ -178,7 +178,8 @@ def _bernoulli(g: GraphBuilder, u_row: str, p: str) -> str:
     return g.op("Cast", g.op("Less", u_row, p), to=_F32)
 
 
-def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32, int8: bool = False) -> onnx.ModelProto:
+def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32, int8: bool = False,
+                          final: str = "mean") -> onnx.ModelProto:
     """One 2-layer generation step.
 
     Parameters
@@ -194,6 +195,8 @@ def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32, int8: boo
         scales, its real-valued inputs in uint8 (DynamicQuantizeLinear), and
         samples drawn as ``logit(u) < a``: a faster, approximate variant
         (docs/performance.md gives its accuracy).
+    final : {"mean", "sample"}
+        End of the Gibbs chain, as ``inference.generate_step_2layer``.
 
     Returns
     -------
@@ -229,7 +232,8 @@ def build_generate_2layer(model, gibbs: int, weights_dtype=np.float32, int8: boo
     for u_row in _uniform_rows(g, u, gibbs):
         h2 = sample(u_row, h1)                                                   # bool (1, H2)
         h1 = g.op("Sigmoid", down(h2, "bool"))
-    h1 = g.op("Sigmoid", down(g.op("Sigmoid", up(h1)), "unit"))                  # final mean-field
+    if final == "mean":
+        h1 = g.op("Sigmoid", down(g.op("Sigmoid", up(h1)), "unit"))              # final mean-field
     ab1 = g.weight("layer1.A", l1.A)
     bias_v = g.linear(g.row("v_past", N * V), ab1, g.weight("layer1.b_v", l1.b_v[None]))
     v = g.op("Add", g.linear(h1, g.weight("layer1.WT", l1.W.T), None), bias_v)

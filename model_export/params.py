@@ -87,8 +87,13 @@ class CRBMParams:
 
 
 def init_params(n_visible: int, n_hidden: int, order: int, rng: np.random.Generator,
-                visible: str = "gaussian", scale: float = 0.01) -> CRBMParams:
+                visible: str = "gaussian", scale: float = 0.01,
+                hidden_bias: float = 0.0) -> CRBMParams:
     """Initialise every weight and bias as ``scale * N(0, 1)`` (Taylor et al.).
+
+    The hidden biases are ``hidden_bias + scale * N(0, 1)``; the original
+    CRBM code (``gaussiancrbm.m``) starts them at -1 (the trainer's default,
+    ``TrainConfig.hidden_bias_init``).
 
     Parameters
     ----------
@@ -98,11 +103,13 @@ def init_params(n_visible: int, n_hidden: int, order: int, rng: np.random.Genera
     visible : {"gaussian", "binary"}
     scale : float
         Standard deviation of the initial values (0.01).
+    hidden_bias : float
+        Mean of the initial hidden biases (0).
     """
     V, H, nv = n_visible, n_hidden, order * n_visible
     draw = lambda *shape: scale * rng.standard_normal(shape)  # noqa: E731
-    return CRBMParams(W=draw(V, H), A=draw(nv, V), B=draw(nv, H), b_v=draw(V), b_h=draw(H),
-                      visible=visible)
+    return CRBMParams(W=draw(V, H), A=draw(nv, V), B=draw(nv, H), b_v=draw(V),
+                      b_h=hidden_bias + draw(H), visible=visible)
 
 
 @dataclass

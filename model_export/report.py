@@ -10,6 +10,8 @@ import numpy as np
 
 from model_export.evaluate import MODEL_LABELS
 from model_export.headbob import HOLD, stretches
+from model_export.realism_report import markdown_lines as realism_lines
+from model_export.realism_report import plot_histograms
 
 #: the paper's figures (Zeiler et al. 2009, Tables 1 and 2)
 PAPER_TABLE1 = {"data": {"hold": {"path_length": 0.58, "yaw": 0.96},
@@ -51,9 +53,22 @@ def _fmt(x, digits=2):
 
 def markdown(report: dict) -> str:
     """The report as Markdown tables beside the paper's figures."""
-    lines = ["# vpigeon evaluation report", "",
-             f"model: `{report['model']}`  ", f"test data: `{report['data']}`", "",
-             "## Table 1: mean std within phases (path length mm / yaw deg)", "",
+    source = (f"bundle: `{report['bundle']}`" if "bundle" in report
+              else f"model: `{report['model']}`")
+    lines = ["# vpigeon evaluation report", "", f"{source}  ", f"test data: `{report['data']}`", ""]
+    if "realism" in report:
+        lines += realism_lines(report["realism"])
+    if "head_bob" in report:
+        lines += _table1_lines(report)
+    lines += _fill_lines(report["fill_in"])
+    figures = ["`realism_hist.png`"] + (["`fig3_headbob.png`", "`fig5_nstep.png`"]
+                                        if "head_bob" in report else [])
+    lines += ["", f"Figures: {', '.join(figures)}; data: `report.json`.", ""]
+    return "\n".join(lines)
+
+
+def _table1_lines(report: dict) -> list:
+    lines = ["## Table 1: mean std within phases (path length mm / yaw deg)", "",
              "| motion | phase | path length (mm) | yaw (deg) | paper path | paper yaw | stretches |",
              "|---|---|---|---|---|---|---|"]
     for name, table in report["head_bob"].items():
@@ -72,21 +87,26 @@ def markdown(report: dict) -> str:
         lines += ["", "Hold detection vs ground truth (frame-wise): " + ", ".join(
             f"{s}: precision {_fmt(d['precision'], 3)}, recall {_fmt(d['recall'], 3)}"
             for s, d in det.items())]
-    fill = report["fill_in"]
-    lines += ["", f"## Table 2: 1-step right-foot error (mm), {fill['one_step_frames']} frames", "",
-              "| model | mean | std (trials) | paper |", "|---|---|---|---|"]
+    return lines + [""]
+
+
+def _fill_lines(fill: dict) -> list:
+    lines = [f"## Table 2: 1-step right-foot error (mm), {fill['one_step_frames']} frames", "",
+             "| model | mean | std (trials) | paper |", "|---|---|---|---|"]
     for name, r in fill["one_step_mm"].items():
         lines.append(f"| {MODEL_LABELS.get(name, name)} | {_fmt(r['mean'])} | "
                      f"{_fmt(r['std'])} ({r['trials']}) | {_fmt(PAPER_TABLE2.get(name))} |")
+    lines += ["", "Below the copy-last-frame baseline: "
+              + (", ".join(MODEL_LABELS.get(n, n) for n in fill["beats_last"]) or "none")]
+    if "n_step_mm" not in fill:
+        return lines
     lines += ["", f"## Fig. 5: N-step error (mm), {fill['n_step_starts']} starts", "",
               "| model | " + " | ".join(f"n={n}" for n in _ticks(fill)) + " |",
               "|---|" + "---|" * len(_ticks(fill))]
     for name, curve in fill["n_step_mm"].items():
         lines.append(f"| {MODEL_LABELS.get(name, name)} | "
                      + " | ".join(_fmt(curve[n - 1]) for n in _ticks(fill)) + " |")
-    lines += ["", "Figures: `fig3_headbob.png`, `fig5_nstep.png`; data: `report.json`, "
-              "`fig5_nstep.json`.", ""]
-    return "\n".join(lines)
+    return lines
 
 
 def _ticks(fill) -> list:
@@ -140,17 +160,26 @@ def plot_nstep(path: Path, fill: dict, fps: float) -> None:
 
 
 def write_report(out_dir: str | Path, report: dict, figures: dict) -> dict:
-    """Write report.json, report.md, fig3_headbob.png, fig5_nstep.png/.json into ``out_dir``."""
+    """Write report.json, report.md and the figures into ``out_dir`` (parents created).
+
+    A model report has every section (``realism_hist.png``, ``fig3_headbob.png``,
+    ``fig5_nstep.png``/``.json``); a bundle report (``vpigeon evaluate --bundle``)
+    has realism and 1-step fill-in only (``realism_hist.png``).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = dict(report)
-    report["head_bob_ratio"] = ratios(report["head_bob"])
+    if "head_bob" in report:
+        report["head_bob_ratio"] = ratios(report["head_bob"])
     report = _clean(report)
     (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out / "fig5_nstep.json").write_text(json.dumps(
-        {"horizon_frames": report["fill_in"]["horizon_frames"],
-         "n_step_mm": report["fill_in"]["n_step_mm"]}, indent=2) + "\n")
     (out / "report.md").write_text(markdown(report))
-    plot_headbob(out / "fig3_headbob.png", figures["analyses"], figures["fps"])
-    plot_nstep(out / "fig5_nstep.png", report["fill_in"], figures["fps"])
+    if "realism" in figures:
+        plot_histograms(out / "realism_hist.png", figures["realism"])
+    if "head_bob" in report:
+        (out / "fig5_nstep.json").write_text(json.dumps(
+            {"horizon_frames": report["fill_in"]["horizon_frames"],
+             "n_step_mm": report["fill_in"]["n_step_mm"]}, indent=2) + "\n")
+        plot_headbob(out / "fig3_headbob.png", figures["analyses"], figures["fps"])
+        plot_nstep(out / "fig5_nstep.png", report["fill_in"], figures["fps"])
     return report

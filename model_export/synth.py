@@ -68,8 +68,13 @@ class SynthParams:
     speed_segment_seconds: tuple
     speed_smooth_seconds: float
     turning_straight_probability: float
+    turning_min_rate_deg_s: float
     turning_max_rate_deg_s: float
     turning_segment_seconds: tuple
+    turning_meander_deg_s: float
+    pauses_per_s: float
+    pauses_seconds: tuple
+    pauses_ramp_seconds: float
     gait_step_length_mm: tuple
     gait_thrust_seconds: float
     gait_min_hold_fraction: float
@@ -138,9 +143,60 @@ def _segmented_process(rng: np.random.Generator, n: int, fps: float, seconds: tu
 
 
 def _turn_rate(rng: np.random.Generator, p: SynthParams) -> float:
+    """Target turn rate of one segment (rad/s): straight with a meander, or a turning bout."""
     if rng.random() < p.turning_straight_probability:
-        return 0.0
-    return float(np.deg2rad(rng.uniform(-p.turning_max_rate_deg_s, p.turning_max_rate_deg_s)))
+        return float(np.deg2rad(p.turning_meander_deg_s * rng.standard_normal()))
+    rate = rng.uniform(p.turning_min_rate_deg_s, p.turning_max_rate_deg_s)
+    return float(np.deg2rad(rate if rng.random() < 0.5 else -rate))
+
+
+#: gait phases this close to a whole step are snapped onto it (a pause stops there)
+_SNAP_STEPS = 1e-9
+
+
+def _time_lost(t: np.ndarray, start: float, length: float, ramp: float) -> np.ndarray:
+    """Walking time lost by output time ``t`` (frames) to one pause, raised-cosine ramps.
+
+    The clock's rate falls from 1 to 0 over ``[start - ramp, start]``, stays 0
+    for ``length`` frames and rises back over ``ramp``; the loss is the exact
+    integral of ``1 - rate``.
+    """
+    x = np.clip(t - (start - ramp), 0.0, ramp)
+    y = np.clip(t - (start + length), 0.0, ramp)
+    down = x / 2 - ramp / (2 * np.pi) * np.sin(np.pi * x / ramp)
+    held = np.clip(t - start, 0.0, length)
+    up = y / 2 + ramp / (2 * np.pi) * np.sin(np.pi * y / ramp)
+    return down + held + up
+
+
+def _pause_clock(rng: np.random.Generator, phi: np.ndarray, p: SynthParams) -> np.ndarray:
+    """Walking time (frames, (n,)) at each output frame: it stands still during pauses.
+
+    Pauses start at random (Poisson, ``pauses.per_s``) and are moved to the
+    next start of a step, where the head begins its hold and both feet are
+    planted, so the bird stands exactly still; the clock slows down and
+    speeds up again over raised-cosine ramps of ``pauses.ramp_seconds``.
+    """
+    n, fps = phi.size, p.capture_fps
+    frames = np.arange(n, dtype=float)
+    clock = frames.copy()
+    if p.pauses_per_s <= 0:
+        return clock
+    ramp = p.pauses_ramp_seconds * fps
+    lost, plateaus = np.zeros(n), []
+    t = rng.exponential(1.0 / p.pauses_per_s) * fps
+    while t < n:
+        walked = float(np.interp(t, frames, clock))
+        stop = float(np.interp(np.floor(np.interp(walked, frames, phi)) + 1.0, phi, frames))
+        start = stop + ramp / 2 + (t - walked)          # output time where the clock reaches stop
+        length = rng.uniform(*p.pauses_seconds) * fps
+        lost += _time_lost(frames, start, length, ramp)
+        clock = frames - lost
+        plateaus.append((start, length, stop))
+        t = start + length + 2 * ramp + rng.exponential(1.0 / p.pauses_per_s) * fps
+    for start, length, stop in plateaus:                  # exactly still, not to rounding
+        clock[(frames >= start) & (frames <= start + length)] = stop
+    return clock
 
 
 def _minjerk(u: np.ndarray) -> np.ndarray:
@@ -179,7 +235,13 @@ def _body_path(rng: np.random.Generator, n: int, p: SynthParams) -> _Path:
     radius = p.sequences_start_radius_mm * np.sqrt(rng.random())
     angle = rng.uniform(0, 2 * np.pi)
     xy = radius * np.array([np.cos(angle), np.sin(angle)]) + np.concatenate(([[0.0, 0.0]], np.cumsum(step[:-1], axis=0)))
-    return _Path(t=np.arange(n) / fps, phi=phi, heading=heading, xy=xy, freq=freq)
+    clock, frames = _pause_clock(rng, phi, p), np.arange(n, dtype=float)
+    warp = lambda values: np.interp(clock, frames, values)  # noqa: E731
+    phi_w = warp(phi)
+    whole = np.round(phi_w)
+    phi_w = np.where(np.abs(phi_w - whole) < _SNAP_STEPS, whole, phi_w)
+    return _Path(t=frames / fps, phi=phi_w, heading=warp(heading),
+                 xy=np.stack([warp(xy[:, 0]), warp(xy[:, 1])], axis=1), freq=warp(freq))
 
 
 def _body_poses(path: _Path, p: SynthParams) -> tuple[np.ndarray, np.ndarray]:

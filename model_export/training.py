@@ -6,9 +6,18 @@ noise) and samples hiddens, except the last, which keeps probabilities. The
 update is the difference of free-energy gradients
 (:func:`model_export.crbm.free_energy_param_grads`) at the reconstruction and
 at the data, averaged over a minibatch of 100 shuffled frames whose whole
-history lies in one sequence. Learning rate 1e-3 (1e-5 for A), momentum 0
-for 5 epochs then 0.9, weight decay 2e-4 on W, A and B, initialisation
-0.01 N(0, 1).
+history lies in one sequence. Learning rate 1e-3 for every parameter,
+momentum 0 for 5 epochs then 0.9, weight decay 2e-4 on W, A and B,
+initialisation 0.01 N(0, 1), hidden biases -1 + 0.01 N(0, 1): the original
+CRBM code's values (``gaussiancrbm.m``). The paper's text gives A a rate of
+1e-5 (``lr_A=1e-5``, ``--lr-a 1e-5``); at that rate A does not leave its
+initialisation (measured in docs/results.md). A Gaussian layer's ``A`` and
+``b_v`` start at the ridge AR(N) solution (:func:`ar_warm_start`,
+``ar_init``), where their gradient leads but gets slowly (measured there too).
+
+:func:`cd_gradients` and :func:`apply_update` are the plain reference of one
+minibatch update; :func:`run_epoch` runs the fused in-place version
+(:func:`model_export.cd_step.cd_update`), which the tests check against it.
 
 Training runs in float32 by default (``TrainConfig.dtype``); the benchmark
 ``benchmarks/train_speed.py`` measures both precisions.
@@ -18,12 +27,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from model_export.cd_step import Workspace, cd_update
 from model_export.checkpoint import TrainerState, load_checkpoint, save_checkpoint
 from model_export.crbm import (dynamic_biases, free_energy_grad_difference, hidden_probs,
                                past_matrix, sample_bernoulli, visible_mean)
@@ -31,24 +42,27 @@ from model_export.params import CRBMParams, init_params
 from vpigeon.errors import ModelError
 
 _DECAYED = ("W", "A", "B")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Hyperparameters of one layer (defaults: the paper's)."""
+    """Hyperparameters of one layer (defaults: the original CRBM code's, see the module docstring)."""
 
     hidden: int = 600
     order: int = 12
     epochs: int = 100
     cd_k: int = 10
     lr: float = 1e-3
-    lr_A: float = 1e-5
+    lr_A: float = 1e-3
     momentum: float = 0.9
     momentum_delay_epochs: int = 5
     weight_decay: float = 2e-4
     batch_size: int = 100
     past_noise_std: float = 0.0
     init_scale: float = 0.01
+    hidden_bias_init: float = -1.0
+    ar_init: bool = True
     dtype: str = "float32"
     checkpoint_every: int = 10
 
@@ -180,15 +194,17 @@ def run_epoch(state: TrainerState, frames: np.ndarray, index: np.ndarray,
     params, N = state.params, state.params.order
     momentum = config.momentum if state.epoch >= config.momentum_delay_epochs else 0.0
     order = rng.permutation(index)
+    ws = Workspace.allocate(config.batch_size, params.n_visible, params.n_hidden, frames.dtype)
+    rates = {k: (config.lr_A if k == "A" else config.lr) for k in params.arrays()}
     errors = []
     for b, start in enumerate(range(0, len(order), config.batch_size)):
         idx = order[start:start + config.batch_size]
         past = past_matrix(frames, idx, N)
         if config.past_noise_std > 0:
-            past = past + config.past_noise_std * rng.standard_normal(past.shape).astype(past.dtype)
+            past += config.past_noise_std * rng.standard_normal(past.shape, dtype=past.dtype)
         with np.errstate(over="ignore", invalid="ignore"):   # the NaN guard reports these
-            grads, err = cd_gradients(params, frames[idx], past, config.cd_k, rng)
-            apply_update(params, state.velocity, grads, momentum, config)
+            err = cd_update(params, state.velocity, frames[idx], past, config.cd_k, rng, rates,
+                            momentum, config.weight_decay, ws)
         if not np.isfinite(err):
             _nan_guard(params, name, state.epoch, b)
         errors.append(err)
@@ -196,10 +212,32 @@ def run_epoch(state: TrainerState, frames: np.ndarray, index: np.ndarray,
     return float(np.mean(errors))
 
 
+def ar_warm_start(params: CRBMParams, frames: np.ndarray, sequence_starts: np.ndarray,
+                  ridge: float = 1e-3) -> None:
+    """Set ``A`` and ``b_v`` of a Gaussian layer to the ridge AR(N) solution, in place.
+
+    The visible mean given the past is ``b_v + past A`` (plus the hidden
+    units' share), so the least-squares AR fit is where A's CD gradient
+    leads; gradient descent gets there slowly because 12 lags of smooth
+    motion are strongly correlated (docs/results.md, "A warm start").
+    """
+    from model_export.baselines import fit_ar
+
+    ar = fit_ar(np.asarray(frames, np.float64), sequence_starts, params.order, ridge)
+    params.A[...] = ar.coef
+    params.b_v[...] = ar.intercept
+
+
 def _fresh_state(n_visible: int, visible: str, config: TrainConfig,
-                 rng: np.random.Generator) -> TrainerState:
+                 rng: np.random.Generator, frames: np.ndarray | None = None,
+                 sequence_starts: np.ndarray | None = None) -> TrainerState:
     params = init_params(n_visible, config.hidden, config.order, rng, visible,
-                         config.init_scale).astype(config.dtype)
+                         config.init_scale, config.hidden_bias_init).astype(config.dtype)
+    if config.ar_init and visible == "gaussian" and config.order > 0 and frames is not None:
+        try:
+            ar_warm_start(params, frames, sequence_starts)
+        except ModelError as exc:          # too few frames for AR(N): keep the random start
+            log.info("no AR warm start: %s", exc)
     velocity = {k: np.zeros_like(v) for k, v in params.arrays().items()}
     return TrainerState(params, velocity, 0, rng.bit_generator.state, [])
 
@@ -243,7 +281,7 @@ def train_layer(frames: np.ndarray, sequence_starts: np.ndarray, visible: str,
         state = load_checkpoint(checkpoint, ckpt_config)
         rng.bit_generator.state = state.rng_state
     else:
-        state = _fresh_state(frames.shape[1], visible, config, rng)
+        state = _fresh_state(frames.shape[1], visible, config, rng, frames, sequence_starts)
     _train_epochs(state, frames, index, config, rng, name, checkpoint, ckpt_config, progress)
     return state.params.astype(np.float64), state.recon_history
 

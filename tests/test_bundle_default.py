@@ -30,11 +30,32 @@ def bundle():
     return load_bundle(DEFAULT)
 
 
-def test_default_bundle_is_the_paper_architecture(bundle):
-    assert (bundle.layers, bundle.hidden, bundle.order, bundle.order2, bundle.gibbs) == (2, (600, 600), 12, 12, 30)
+def test_default_bundle_is_the_recipes(bundle):
+    """The bundle is what `make bundle` (model_export/recipe.py) builds: dims, command, data.
+
+    The paper's architecture: 2 layers, 600/600 hidden, order 12, K = 30.
+    """
+    from model_export import recipe
+    args = recipe.TRAIN_ARGS
+    hidden = int(args[args.index("--hidden") + 1])
+    assert (bundle.layers, bundle.hidden, bundle.order, bundle.order2, bundle.gibbs) == \
+        (2, (hidden, hidden), 12, 12, 30) and hidden == 600
     m = bundle.manifest
-    assert m["training_data_sha256"] and m["model_sha256"] and m["weights_dtype"] == "float16"
+    assert m["model_sha256"] and m["weights_dtype"] == "float16"
     assert set(m["graphs"]) == {"generate", "generate_int8", "fillin"}
+    assert m["generation"] == {"final": "sample"}
+    assert m["training"]["command"] == ("vpigeon train --data build/bundle/train.npz --out "
+                                        "build/bundle/model " + " ".join(args))
+    frames, seed = recipe.TRAIN_DATA
+    assert m["training"]["data_sources"] == [f"synth:seed={seed},frames={frames}"]
+    assert m["training"]["code_commit"]
+
+
+def test_the_recipes_training_data_reproduces_the_bundles_hash(bundle):
+    """The synthetic pigeon still makes the data the bundle was trained on (a few seconds)."""
+    from model_export import recipe
+    assert bundle.manifest["training_data_sha256"] == recipe.TRAINING_DATA_SHA256
+    assert recipe.training_data_sha256() == recipe.TRAINING_DATA_SHA256
 
 
 @pytest.mark.parametrize("precision", ["float32", "int8"])

@@ -21,7 +21,7 @@ def _structured(T=400, V=6, seed=0):
 
 
 CFG = TrainConfig(hidden=16, order=3, epochs=6, cd_k=1, lr=1e-2, lr_A=1e-3, batch_size=20,
-                  checkpoint_every=2)
+                  checkpoint_every=2, ar_init=False)      # CD from a random start
 
 
 def test_valid_indices_keep_history_inside_sequences():
@@ -107,3 +107,53 @@ def test_binary_layer_learns_hidden_probabilities():
     _, hist = train_layer(x, np.array([0]), "binary", replace(CFG, epochs=20, hidden=8), 0,
                           progress=False)
     assert hist[-1] < 0.5 * hist[0]
+
+
+def _init_of(config, n_visible, seed, visible="gaussian"):
+    """The initial parameters train_layer starts from (its generator's first draws)."""
+    from model_export.params import init_params
+    rng = np.random.Generator(np.random.PCG64(seed))
+    return init_params(n_visible, config.hidden, config.order, rng, visible, config.init_scale,
+                       config.hidden_bias_init)
+
+
+def test_default_rate_of_A_learns_and_the_papers_does_not():
+    """A at 1e-3 (the original code, the default) leaves its init; at 1e-5 (the paper) it stays near.
+
+    On this toy problem (15 epochs) 1e-5 still moves A by 1.4x its tiny init
+    norm (corr 0.59), 1e-3 by 11x (corr 0.18); on the paper-size model A at
+    1e-5 kept a correlation of 0.9997 with its init (docs/results.md).
+    """
+    x = _structured()
+    default = replace(TrainConfig(), hidden=16, order=3, epochs=15, cd_k=1, batch_size=20)
+    assert default.lr_A == 1e-3 and default.hidden_bias_init == -1.0
+    default = replace(default, ar_init=False)                 # A from its random init
+    corr, moved = {}, {}
+    for lr_A in (1e-3, 1e-5):
+        config = replace(default, lr_A=lr_A)
+        trained, _ = train_layer(x, np.array([0]), "gaussian", config, 7, progress=False)
+        init = _init_of(config, x.shape[1], 7).A
+        corr[lr_A] = np.corrcoef(trained.A.ravel(), init.ravel())[0, 1]
+        moved[lr_A] = np.linalg.norm(trained.A - init) / np.linalg.norm(init)
+    assert corr[1e-3] < 0.3 < corr[1e-5] and moved[1e-3] > 5 * moved[1e-5], (corr, moved)
+
+
+def test_ar_warm_start_sets_A_to_the_ridge_solution_and_training_keeps_it_useful():
+    from model_export.baselines import fit_ar
+    from model_export.crbm import past_matrix
+    x = _structured(T=600)
+    starts = np.array([0])
+    config = replace(TrainConfig(), hidden=16, order=3, epochs=0, cd_k=1, batch_size=20,
+                     dtype="float64")
+    assert config.ar_init
+    start, _ = train_layer(x, starts, "gaussian", config, 2, progress=False)
+    ar = fit_ar(x, starts, 3, 1e-3)
+    np.testing.assert_allclose(start.A, ar.coef, atol=1e-10)
+    np.testing.assert_allclose(start.b_v, ar.intercept, atol=1e-10)
+    trained, _ = train_layer(x, starts, "gaussian", replace(config, epochs=10), 2, progress=False)
+    idx = valid_indices(starts, len(x), 3)
+    past = past_matrix(x, idx, 3)
+    err = lambda p: np.mean((x[idx] - (p.b_v + past @ p.A)) ** 2)        # noqa: E731
+    cold, _ = train_layer(x, starts, "gaussian", replace(config, epochs=10, ar_init=False), 2,
+                          progress=False)
+    assert err(trained) < 0.5 * err(cold)

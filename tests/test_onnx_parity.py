@@ -84,3 +84,19 @@ def test_generate_2layer_paper_size_in_onnxruntime():
                "u": u.astype(np.float32)})
     assert np.abs(v - v_ref).max() <= 1e-4
     assert np.abs(h1 - h1_ref).max() <= 1e-4
+
+
+def test_generate_2layer_with_the_last_gibbs_state_matches_the_reference():
+    """final="sample" (no final mean-field step): graph and numpy reference agree too."""
+    model = random_model(seed=4)
+    rng = np.random.default_rng(8)
+    v_past, h1_past = f32(rng.standard_normal((12, 24))), f32(rng.random((12, 16)))
+    u = f32(rng.random((30, 20)))
+    v_ref, h1_ref = inference.generate_step_2layer(model, v_past, h1_past, u, final="sample")
+    v_mean, _ = inference.generate_step_2layer(model, v_past, h1_past, u)
+    assert np.abs(v_ref - v_mean).max() > 1e-3                       # it is another step
+    sess = ort_session(build_generate_2layer(model, 30, final="sample"))
+    v, h1, _ = sess.run(None, {"v_past": v_past.astype(np.float32),
+                               "h1_past": h1_past.astype(np.float32), "u": u.astype(np.float32)})
+    np.testing.assert_allclose(v, v_ref, atol=1e-4)
+    np.testing.assert_allclose(h1, h1_ref, atol=1e-4)
