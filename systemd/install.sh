@@ -2,7 +2,8 @@
 # Install (or uninstall) the vpigeon rig daemon as a systemd service.
 #
 #   systemd/install.sh [--prefix DIR] [--venv DIR] [--config FILE]
-#                      [--vid HEX --pid HEX [--serial S]] [--no-reload] [--no-user]
+#                      [--vid HEX --pid HEX [--serial S]] [--sync-driver acm|ftdi|usb]
+#                      [--no-reload] [--no-user]
 #                      [--monitor M] [--x-display :N] [--x-server PATH] [--x-args ARGS]
 #                      [--vt N] [--x-auth FILE] [--no-x-server] [--allow-hidden-paths]
 #   systemd/install.sh --uninstall [--purge] [--prefix DIR]
@@ -17,6 +18,10 @@
 # it (you run the X server; DISPLAY/XAUTHORITY as given). The venv (and the
 # package it runs) must not be under /home, /root, /run/user or /tmp: the unit's
 # sandbox hides those (--allow-hidden-paths: stage anyway, for tests).
+# --sync-driver names the sync device's driver (acm: CDC-ACM, /dev/ttyACM*, the
+# default, for Arduino-type boards; ftdi: /dev/ttyUSB*; usb: raw USB for usb://
+# URLs): the unit allows that device class only, and the udev rule gives the
+# device matching --vid/--pid/--serial alone to group vpigeon.
 # --uninstall removes the units and udev rules; --purge also removes the config
 # directory. Session logs in /var/lib/vpigeon are never removed.
 set -euo pipefail
@@ -25,7 +30,7 @@ repo=$(cd "$(dirname "$0")/.." && pwd)
 prefix=/
 venv="$repo/.venv"
 config=/etc/vpigeon/rig.toml
-vid=2341 pid=0043 serial=""
+vid=2341 pid=0043 serial="" sync_driver=acm
 reload=1 make_user=1 uninstall=0 purge=0
 monitor=0 xdisplay=:0 xserver="" xargs="" vt=7 xauth=/run/vpigeon-x/Xauthority xunit=1 allow_hidden=0
 
@@ -38,6 +43,7 @@ while [ $# -gt 0 ]; do
     --vid) vid=${2:?--vid needs 4 hex digits}; shift 2 ;;
     --pid) pid=${2:?--pid needs 4 hex digits}; shift 2 ;;
     --serial) serial=${2:?--serial needs a value}; shift 2 ;;
+    --sync-driver) sync_driver=${2:?--sync-driver needs acm, ftdi or usb}; shift 2 ;;
     --no-reload) reload=0; shift ;;
     --no-user) make_user=0; shift ;;
     --uninstall) uninstall=1; shift ;;
@@ -50,13 +56,17 @@ while [ $# -gt 0 ]; do
     --x-auth) xauth=${2:?--x-auth needs a file}; shift 2 ;;
     --no-x-server) xunit=0; shift ;;
     --allow-hidden-paths) allow_hidden=1; shift ;;
-    -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,26p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) die "unknown option $1 (see --help)" ;;
   esac
 done
 [[ $vid =~ ^[0-9a-fA-F]{4}$ ]] || die "--vid must be 4 hex digits, got '$vid'"
 [[ $pid =~ ^[0-9a-fA-F]{4}$ ]] || die "--pid must be 4 hex digits, got '$pid'"
 [[ $serial =~ ^[A-Za-z0-9._-]*$ ]] || die "--serial may hold letters, digits, '.', '_' and '-' only"
+case "$sync_driver" in
+  acm) sync_class=char-ttyACM ;; ftdi) sync_class=char-ttyUSB ;; usb) sync_class=char-usb_device ;;
+  *) die "--sync-driver must be acm, ftdi or usb, got '$sync_driver'" ;;
+esac
 venv=$(realpath -m "$venv")
 [[ $xdisplay =~ ^:[0-9]+$ ]] || die "--x-display must be like :0, got '$xdisplay'"
 [[ $vt =~ ^[0-9]+$ ]] || die "--vt must be a number, got '$vt'"
@@ -95,7 +105,7 @@ for path in "$venv" "$package" "$config"; do
 hint: install the rig where the service can read it, e.g. python3 -m venv /opt/vpigeon && /opt/vpigeon/bin/pip install $repo, then pass --venv /opt/vpigeon (and keep --config under /etc)"
   fi
 done
-groups="dialout video"
+groups="video"
 getent group render >/dev/null 2>&1 && groups="$groups render"  # DRM render nodes (Ubuntu, Debian)
 if [ "$xunit" = 1 ]; then
   if [ -z "$xserver" ]; then
@@ -107,7 +117,7 @@ fi
 install -d -m 0755 "$(dirname "$unit")" "$(dirname "$rules")" "$confdir"
 xmark=$([ "$xunit" = 1 ] && echo "" || echo "# (--no-x-server) ")
 sed -e "s#@PREFIX@#$repo#g; s#@VENV@#$venv#g; s#@CONFIG@#$config#g; s#@DOCDIR@#$repo#g" \
-    -e "s#@GROUPS@#$groups#g; s#@XDISPLAY@#$xdisplay#g; s#@XAUTH@#$xauth#g; s|^@X@|$xmark|" \
+    -e "s#@GROUPS@#$groups#g; s#@SYNC_CLASS@#$sync_class#g; s#@XDISPLAY@#$xdisplay#g; s#@XAUTH@#$xauth#g; s|^@X@|$xmark|" \
   "$repo/systemd/vpigeon.service" > "$unit.tmp" && mv "$unit.tmp" "$unit"
 chmod 0644 "$unit"
 if [ "$xunit" = 1 ]; then
@@ -133,7 +143,7 @@ if [ ! -e "$root$config" ]; then
   echo "vpigeon: wrote a starting config to $root$config (edit it for this rig)"
 fi
 if [ "$make_user" = 1 ] && ! id vpigeon >/dev/null 2>&1; then
-  useradd --system --home-dir /var/lib/vpigeon --no-create-home --shell /usr/sbin/nologin \
+  useradd --system --user-group --home-dir /var/lib/vpigeon --no-create-home --shell /usr/sbin/nologin \
     --groups "${groups// /,}" vpigeon
 fi
 [ "$prefix" = / ] && id vpigeon >/dev/null 2>&1 && chgrp vpigeon "$config" || true

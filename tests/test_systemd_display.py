@@ -40,7 +40,7 @@ def test_installed_config_and_units_use_the_window_target(tmp_path):
     assert _lines(unit, "BindReadOnlyPaths") == ["-/tmp/.X11-unix"]  # the X socket despite PrivateTmp
     assert _lines(unit, "Wants") == ["vpigeon-x.service"] and "vpigeon-x.service" in _lines(unit, "After")
     groups = _lines(unit, "SupplementaryGroups")[0].split()
-    assert {"dialout", "video"} <= set(groups)
+    assert "video" in groups and "dialout" not in groups  # the sync device is group vpigeon
     render = subprocess.run(["getent", "group", "render"], capture_output=True).returncode == 0
     assert ("render" in groups) == render
     assert "char-drm rw" in _lines(unit, "DeviceAllow")

@@ -52,6 +52,7 @@ def test_uninstall_removes_unit_and_rules(staged):
     (["--vid", "xyz"], "--vid must be 4 hex digits"),
     (["--serial", "a b"], "--serial may hold"),
     (["--bogus"], "unknown option"),
+    (["--sync-driver", "cp210x"], "--sync-driver must be acm, ftdi or usb"),
 ])
 def test_install_rejects_bad_arguments(tmp_path, args, needle):
     result = _install(tmp_path, *args)
@@ -70,6 +71,33 @@ def test_udev_rules_are_well_formed(staged):
     assert 'SYMLINK+="vpigeon-sync"' in rules
     assert 'ATTRS{serial}=="VP0001"' in rules
     assert 'ATTR{latency_timer}="1"' in rules
+    device_lines = [ln for ln in lines if "idVendor" in ln]
+    assert len(device_lines) == 2 and all('GROUP="vpigeon"' in ln for ln in device_lines)
+    assert 'ATTR{serial}=="VP0001"' in device_lines[1]  # the raw USB node too, keyed on the serial
+
+
+def _unit_values(unit: Path, key: str) -> list[str]:
+    return re.findall(rf"^{key}=(.*)$", unit.read_text(), re.M)
+
+
+@pytest.mark.parametrize("driver, device_class", [
+    (None, "char-ttyACM"), ("acm", "char-ttyACM"), ("ftdi", "char-ttyUSB"), ("usb", "char-usb_device"),
+])
+def test_device_access_is_the_sync_device_and_its_class_only(tmp_path, driver, device_class):
+    extra = ["--sync-driver", driver] if driver else []
+    assert _install(tmp_path, *extra).returncode == 0
+    allowed = _unit_values(_unit(tmp_path), "DeviceAllow")
+    assert sorted(allowed) == sorted(["/dev/vpigeon-sync rw", f"{device_class} rw", "char-drm rw"])
+    assert _unit_values(_unit(tmp_path), "DevicePolicy") == ["closed"]
+
+
+def test_unit_caps_tasks_and_memory(staged):
+    unit = _unit(staged)
+    tasks, = _unit_values(unit, "TasksMax")
+    memory, = _unit_values(unit, "MemoryMax")
+    assert 32 <= int(tasks) <= 1024  # the daemon runs ~18 threads on 2 cores, llvmpipe one per core more
+    assert re.fullmatch(r"\d+[MG]", memory)
+    assert _unit_values(unit, "Restart") == ["on-failure"]  # an oom-kill restarts the rig
 
 
 def test_systemd_analyze_verify(staged):
