@@ -45,12 +45,11 @@ import mmap
 import os
 import pickle
 import select
-import socket
-import subprocess
 import sys
 import time
 from multiprocessing.connection import Connection
 
+from controller import child_proc
 from controller.content_ring import ContentRing, ring_nbytes
 from controller.records import Mode
 from vpigeon.errors import ModelError, VPigeonError
@@ -83,14 +82,9 @@ class ContentProcess:
         self.ring = ContentRing(self._map, self.capacity)
         self._wake = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
         self._published = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
-        parent, child = socket.socketpair()
-        fds = (self._memfd, child.fileno(), self._wake, self._published, tracker_fd)
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "controller.content_proc", *map(str, fds), str(self.capacity),
-             str(int(lead))],
-            pass_fds=tuple(fd for fd in fds if fd >= 0), close_fds=True)
-        child.close()
-        self.conn = Connection(parent.detach())
+        self.proc, self.conn = child_proc.spawn(
+            "controller.content_proc", (self._memfd, self._wake, self._published, tracker_fd),
+            (str(self.capacity), str(int(lead))))
         self.conn.send((cfg, realtime))
         self.info = self._expect("ready", _START_TIMEOUT_S)[1]
         self._generation = 0
@@ -152,14 +146,7 @@ class ContentProcess:
 
     def close(self) -> None:
         """Stop the child (a clean ``close``, then SIGKILL after 2 s); free the ring."""
-        if self.proc.poll() is None:
-            try:
-                self.conn.send(("close",))
-                self.proc.wait(2.0)
-            except (OSError, subprocess.TimeoutExpired):
-                self.proc.kill()
-                self.proc.wait(2.0)
-        self.conn.close()
+        child_proc.stop(self.proc, self.conn)
         for fd in (self._wake, self._published, self._memfd):
             os.close(fd)
         self.ring = None
@@ -351,7 +338,7 @@ class _Worker:
 
 
 def main(argv: list[str]) -> int:
-    memfd, sock_fd, wake_fd, published_fd, tracker_fd, capacity, lead = (int(a) for a in argv)
+    memfd, wake_fd, published_fd, tracker_fd, sock_fd, capacity, lead = (int(a) for a in argv)
     buf = mmap.mmap(memfd, ring_nbytes(capacity))
     conn = Connection(sock_fd)
     try:

@@ -10,6 +10,7 @@ import pytest
 
 from controller import config
 from controller.content_proc import ContentProcess
+from controller.records import Mode
 from controller.runtime_model import RuntimeModel
 from controller.session_factory import SessionFactory
 from vpigeon.errors import ModelError
@@ -24,6 +25,15 @@ def _wait_produced(content, n, timeout_s=30.0):
     while content.ring.produced < n:
         content.poll()
         assert time.monotonic() < deadline, f"only {content.ring.produced} of {n} slots"
+        time.sleep(0.002)
+
+
+def _wait_reply(content, attr, timeout_s=10.0):
+    """Poll the child until ``content.<attr>`` (applied / refused) holds a reply."""
+    deadline = time.monotonic() + timeout_s
+    while not getattr(content, attr):
+        content.poll()
+        assert time.monotonic() < deadline, f"no {attr} reply within {timeout_s} s"
         time.sleep(0.002)
 
 
@@ -66,16 +76,14 @@ def test_mode_change_reports_its_slot_and_matches_the_engine(rig_bundle):
         content.start("generate", 3, None)
         _take(content, 20)
         request = content.set_mode("hold", 0, None)
-        deadline = time.monotonic() + 10
-        while not content.applied:
-            content.poll()
-            assert time.monotonic() < deadline
-            time.sleep(0.002)
+        _wait_reply(content, "applied")
         (req, slot, _step), = content.applied
         assert req == request and 20 <= slot <= 20 + 32
         ring = content.ring
+        ring.release(slot + 1)  # before the anchor the child stays `lead` past what was consumed:
+        content.fill(slot + 1)  # consume up to the slot (capacity 32 > lead 8: its row stays)
         _wait_produced(content, slot + 1)
-        assert ring.mode[slot % ring.capacity] == 2 and ring.mode[(slot - 1) % ring.capacity] == 0
+        assert ring.mode[slot % ring.capacity] == Mode.HOLD and ring.mode[(slot - 1) % ring.capacity] == Mode.GENERATE
     finally:
         content.close()
 
@@ -122,15 +130,11 @@ def test_a_mode_change_the_child_cannot_make_is_refused_and_the_mode_goes_on(rig
         content.start("generate", 3, None)
         _take(content, 10)
         request = content.set_mode("playback", 0, trial)
-        deadline = time.monotonic() + 10
-        while not content.refused:
-            content.poll()
-            assert time.monotonic() < deadline
-            time.sleep(0.002)
+        _wait_reply(content, "refused")
         (req, error, hint), = content.refused
         assert req == request and "trial.npz" in error and not content.applied
         _take_more = content.ring.produced + 20
         _wait_produced(content, min(_take_more, content.ring.consumed + 8))
-        assert content.ring.mode[(content.ring.produced - 1) % 32] == 0  # still generating
+        assert content.ring.mode[(content.ring.produced - 1) % 32] == Mode.GENERATE  # still generating
     finally:
         content.close()

@@ -25,12 +25,11 @@ from __future__ import annotations
 
 import mmap
 import os
-import socket
-import subprocess
 import sys
 import time
 from multiprocessing.connection import Connection
 
+from controller import child_proc
 from controller.tracking.buffer import SampleBuffer, buffer_nbytes
 from controller.tracking.source import CHANNELS
 from vpigeon.errors import TrackingError
@@ -70,11 +69,7 @@ class TrackerProcess:
         os.ftruncate(self.fd, buffer_nbytes())
         self._map = mmap.mmap(self.fd, buffer_nbytes())
         self.buffer = SampleBuffer(self._map)
-        parent, child = socket.socketpair()
-        self.proc = subprocess.Popen([sys.executable, "-m", "controller.tracking.proc", str(self.fd),
-                                      str(child.fileno())], pass_fds=(self.fd, child.fileno()), close_fds=True)
-        child.close()
-        self.conn = Connection(parent.detach())
+        self.proc, self.conn = child_proc.spawn("controller.tracking.proc", (self.fd,))
         try:
             self.conn.send((settings, realtime))
             self.info = self._ready(float(settings.get("connect_timeout_s", 5.0)) + 30.0)
@@ -108,14 +103,7 @@ class TrackerProcess:
 
     def close(self) -> None:
         """Stop the child (``close``, then SIGKILL after 2 s) and free the buffer."""
-        if self.proc.poll() is None:
-            try:
-                self.conn.send(("close",))
-                self.proc.wait(2.0)
-            except (OSError, subprocess.TimeoutExpired):
-                self.proc.kill()
-                self.proc.wait(2.0)
-        self.conn.close()
+        child_proc.stop(self.proc, self.conn)
         if self.fd >= 0:
             os.close(self.fd)
             self.fd = -1
