@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import serial
 
 from benchmarks.bridge_simavr import FW_DIR
+from controller.sdnotify import NotifyListener
 from firmware_bridge import messages as m
 from firmware_bridge.clocksync import PingSample
 from firmware_bridge.codec import FrameDecoder
@@ -80,7 +79,7 @@ def daemon_stall_run(stall_ms: int, watchdog_usec: int) -> dict:
         cfg = tmp / "rig.toml"
         cfg.write_text(f'[display]\nwidth_px = 96\nheight_px = 64\n[session]\nlog_dir = "{tmp}"\nautostart = true\n'
                        f'[control]\nsocket = "{tmp}/c.sock"\n')
-        notify = _Notify(tmp / "notify.sock")
+        notify = NotifyListener(tmp / "notify.sock")
         env = {**os.environ, "NOTIFY_SOCKET": str(tmp / "notify.sock"), "WATCHDOG_USEC": str(watchdog_usec)}
         proc = subprocess.Popen([sys.executable, "-m", "vpigeon.cli", "run", "--config", str(cfg)], env=env,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -102,7 +101,8 @@ def daemon_stall_run(stall_ms: int, watchdog_usec: int) -> dict:
         while rows["dropped"][j] and rows["started_ns"][j] == rows["started_ns"][s + 1]:
             j += 1
         sched = FrameSchedule(meta["t0_ns"], meta["display_hz"], 0.5)
-        gaps = sorted(b - a for a, b in zip(notify.pings, notify.pings[1:]))
+        pings = notify.times_of("WATCHDOG=1")
+        gaps = sorted(b - a for a, b in zip(pings, pings[1:]))
     return {"detect_ms": (rows["started_ns"][s + 1] - rows["pulse_ns"][s]) / 1e6, "batch": j - s - 1,
             "stall_slots": stall_ms * meta["display_hz"] / 1000, "period_s": sched.period_ns / 1e9,
             "watchdog_median_s": gaps[len(gaps) // 2] if gaps else float("nan")}
@@ -119,31 +119,3 @@ def _wait_frame(request, sock: Path, n: int, timeout_s: float = 120.0) -> int:
             pass
         time.sleep(0.05)
     raise TimeoutError(f"the daemon did not reach frame {n} in {timeout_s:g} s")
-
-
-class _Notify:
-    """A NOTIFY_SOCKET stand-in: the monotonic receive time of every WATCHDOG=1."""
-
-    def __init__(self, path: Path):
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(str(path))
-        self.sock.settimeout(0.2)
-        self.pings: list[float] = []
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        while not self._stop:
-            try:
-                if b"WATCHDOG=1" in self.sock.recv(4096):
-                    self.pings.append(time.monotonic())
-            except socket.timeout:
-                continue
-            except OSError:
-                return
-
-    def close(self):
-        self._stop = True
-        self._thread.join(1.0)
-        self.sock.close()

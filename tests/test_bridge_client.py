@@ -11,10 +11,8 @@ from firmware_bridge import messages as m
 from firmware_bridge.host import SyncClient
 from firmware_bridge.pulses import PulseStatus
 from firmware_bridge.transports.sim import SimTransport
-from helpers.bridge import accounted, run_frames, wait_for
-from vpigeon.errors import DeviceError
-
 from helpers.bridge import LENIENT, accounted, run_frames, wait_for
+from vpigeon.errors import DeviceError
 
 
 def test_client_implements_the_rig_protocols():

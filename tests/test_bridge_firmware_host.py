@@ -6,7 +6,6 @@ and skips locally / fails in CI when the C toolchain is missing.
 
 from __future__ import annotations
 
-import subprocess
 from pathlib import Path
 
 import pytest

@@ -7,7 +7,7 @@ import pytest
 
 from model_export.crbm import dynamic_biases, free_energy, hidden_probs, sample_bernoulli, visible_mean
 from model_export.fillin import (FreeEnergyFill, GibbsFill1, GibbsFill2,
-                                 fill_in_free_energy_frame, free_energy_fill)
+                                 fill_in_free_energy_frame)
 from model_export.inference import (CRBMModel, generate, generate_1layer, generate_step_1layer,
                                     generate_step_2layer, init_params, load_model, save_model)
 from vpigeon.errors import ModelError

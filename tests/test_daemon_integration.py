@@ -19,7 +19,8 @@ from controller.control import request
 from controller.replay import replay
 from controller.session_read import read_events, read_frames, read_meta, summarize
 from conftest import require_egl
-from helpers.daemon import NotifyListener, start_daemon, stop_daemon, wait_frames, wait_socket, write_config
+from controller.sdnotify import NotifyListener
+from helpers.daemon import start_daemon, stop_daemon, wait_frames, wait_socket, write_config
 
 STALL_MS = 400
 

@@ -5,7 +5,7 @@ import uuid
 
 from controller import realtime
 from controller.sdnotify import SdNotifier
-from helpers.daemon import NotifyListener
+from controller.sdnotify import NotifyListener
 
 
 def _drain(listener, n, timeout_s=5.0):

@@ -5,7 +5,6 @@ allowed, Esc and closing the window end it cleanly, and a display that goes away
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import textwrap

@@ -5,7 +5,6 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.spatial.transform import Rotation
 
-from controller import kinematics as K
 from model_export.io import from_world_poses
 from model_export.resample import fill_gaps, resample
 from vpigeon.errors import DataFormatError

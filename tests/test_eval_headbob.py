@@ -1,7 +1,6 @@
 """Head-bob signals and hold/thrust detection (Table 1 machinery)."""
 
 import numpy as np
-import pytest
 from hypothesis import given, settings, strategies as st
 
 from model_export import headbob

@@ -20,7 +20,8 @@ import numpy as np
 
 from controller.control import request
 from conftest import require_egl
-from helpers.daemon import NotifyListener, wait_frames, wait_socket, write_config
+from controller.sdnotify import NotifyListener
+from helpers.daemon import wait_frames, wait_socket, write_config
 from helpers.systemd import REPO, _install, _unit
 
 WATCHDOG_USEC = 300_000  # the unit says WatchdogSec=5s; shortened here to keep the test quick

@@ -7,10 +7,8 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -42,46 +40,6 @@ socket = "{tmp_path / 'ctl.sock'}"
 {extra}
 """)
     return cfg
-
-
-class NotifyListener:
-    """A datagram socket standing in for systemd's NOTIFY_SOCKET; records (monotonic s, message)."""
-
-    def __init__(self, path: Path | str):
-        self.path = str(path)
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(self.path if not self.path.startswith("@") else "\0" + self.path[1:])
-        self.sock.settimeout(0.2)
-        self.messages: list[tuple[float, str]] = []
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        while not self._stop:
-            try:
-                data = self.sock.recv(4096)
-            except socket.timeout:
-                continue
-            except OSError:
-                return
-            self.messages.append((time.monotonic(), data.decode()))
-
-    def wait_for(self, text: str, timeout_s: float = 30.0) -> float:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            for t, msg in list(self.messages):
-                if text in msg:
-                    return t
-            time.sleep(0.02)
-        raise AssertionError(f"no {text!r} on the notify socket; got {self.messages[-5:]}")
-
-    def times_of(self, text: str) -> list[float]:
-        return [t for t, msg in list(self.messages) if text in msg]
-
-    def close(self):
-        self._stop = True
-        self.sock.close()
 
 
 def start_daemon(cfg: Path, notify: str | None = None, seconds: float | None = None,
