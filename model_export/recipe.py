@@ -29,7 +29,7 @@ from vpigeon.errors import ModelError
 TRAIN_DATA = (14400, 1)
 TEST_DATA = (57600, 2)
 #: sha256 of the training container's frames, mask and sequence starts (fit.data_hash)
-TRAINING_DATA_SHA256 = "6653d8e8701a08368a5a884339ccce48293252fc213dca7ec315ba80ea562a1c"
+TRAINING_DATA_SHA256 = "76c1197149ecd6c5aafb884cce586137d556b2e603d4d4a35a94c92aa359a1d3"
 #: the training options of the default bundle (docs/results.md says why each)
 TRAIN_ARGS = ["--layers", "2", "--hidden", "600", "--order", "12", "--epochs", "100",
               "--epochs2", "60", "--cd", "10", "--seed", "0", "--no-baselines", "--no-progress"]
