@@ -139,7 +139,8 @@ def summarize(run: dict, period_ns: int) -> dict:
         "cpu_per_frame": {**percentiles_us(run["cpu_ns"]),
                           "process_mean_us": totals["process_cpu_s"] * 1e6 / max(n, 1),
                           "processes_mean_us": cpu_s * 1e6 / max(n, 1)},
-        "dropped": {"loop_skipped": int((~shown).sum()), "by_reason": _drop_reasons(run),
+        "dropped": {"loop_skipped": int((~shown).sum()), "fraction": float((~shown).sum()) / max(n, 1),
+                    "by_reason": _drop_reasons(run),
                     "grid_slots_without_new_frame": grid_slots_without_new_frame(
                         run["scheduled_ns"], run["presented_ns"], period_ns)},
         "present_source": present_sources(run),
@@ -147,6 +148,11 @@ def summarize(run: dict, period_ns: int) -> dict:
                                     totals["peak_rss_bytes"]), "tracemalloc": totals.get("tracemalloc")},
         "totals": totals,
     }
+
+
+def drop_fraction(v: dict) -> float:
+    """Dropped slots / slots of one run (results written before ``fraction`` existed too)."""
+    return v["dropped"]["loop_skipped"] / max(v["frames"], 1)
 
 
 def _ratio(a, b):
@@ -164,8 +170,8 @@ def ratios(ours: dict, base: dict) -> dict:
         out[fig] = {k: _ratio(ours[fig][k], base[fig][k]) for k in STATS}
     for key in ("process_mean_us", "processes_mean_us"):
         out["cpu_per_frame"][key] = _ratio(ours["cpu_per_frame"][key], base["cpu_per_frame"][key])
-    out["dropped"] = {k: _ratio(ours["dropped"][k], base["dropped"][k])
-                      for k in ("loop_skipped", "grid_slots_without_new_frame")}
+    # the runs may differ in length (--serial-seconds): compare drop rates, not counts
+    out["dropped"] = {"fraction": _ratio(drop_fraction(ours), drop_fraction(base))}
     out["memory"] = {k: _ratio(ours["memory"][k], base["memory"][k])
                      for k in ("peak_rss_bytes", "growth_after_warmup_bytes")}
     return out

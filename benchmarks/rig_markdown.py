@@ -38,7 +38,8 @@ def summary_table(results: list[dict]) -> str:
         m = v["memory"]
         growth = m["growth_after_warmup_bytes"]
         reasons = ", ".join(f"{k} {n}" for k, n in v["dropped"].get("by_reason", {}).items())
-        rows.append(f"| {what} | {name} | {v['frames']} | {v['dropped']['loop_skipped']}"
+        pct = 100 * v["dropped"]["loop_skipped"] / max(v["frames"], 1)
+        rows.append(f"| {what} | {name} | {v['frames']} | {v['dropped']['loop_skipped']} = {pct:.2f} %"
                     f"{f' ({reasons})' if reasons else ''} | {v.get('late', '–')} | "
                     f"{_stat(v['present_lateness'])} | {_stat(v['pulse_to_edge'])} | "
                     f"{_f(v['cpu_per_frame']['median_us'])} | "
@@ -55,17 +56,31 @@ def stage_table(results: list[dict]) -> str:
     return "\n".join(rows)
 
 
+#: ratio name -> (variant, baseline) as benchmarks/rig_bench.py pairs them
+_RATIO_PAIRS = {"ours": ("ours", "serial"), "closedloop": ("closedloop", "open")}
+
+
+def drop_ratio(variants: dict, ratio_name: str) -> float | None:
+    """Drop rate of a variant / its baseline's (the runs may differ in length)."""
+    mine, base = _RATIO_PAIRS.get(ratio_name, (ratio_name.removesuffix("_vs_naive"), "naive"))
+    if mine not in variants or base not in variants:
+        return None
+    rate = [variants[k]["dropped"]["loop_skipped"] / max(variants[k]["frames"], 1) for k in (mine, base)]
+    return None if rate[1] == 0 else rate[0] / rate[1]
+
+
 def ratio_table(results: list[dict]) -> str:
     figs = ("present_lateness", "wake_lateness", "pulse_to_edge", "cpu_per_frame")
-    rows = ["| run | ratio | " + " | ".join(f"{f} (median, p99.9)" for f in figs) + " | dropped |",
+    rows = ["| run | ratio | " + " | ".join(f"{f} (median, p99.9)" for f in figs) + " | dropped fraction |",
             "|---|---|" + "---|" * (len(figs) + 1)]
     for res in results:
         spec = res["spec"]
         what = f"{spec['mode']} {spec['resolution']}, load {spec['load']}"
         for name, r in res["ratios"].items():
+            drop = _f(drop_ratio(res["variants"], name), 3)
             cells = [f"{_f(r[f]['median_us'], 3)}, {_f(r[f]['p99_9_us'], 3)}" for f in figs]
             rows.append(f"| {what} | {name} | " + " | ".join(cells) +
-                        f" | {_f(r['dropped']['loop_skipped'], 3)} |")
+                        f" | {drop} |")
     return "\n".join(rows)
 
 

@@ -154,3 +154,14 @@ def test_percentiles_and_ratios():
     assert s["median_us"] == pytest.approx(2.5) and s["max_us"] == 4.0
     assert report.percentiles_us(np.array([], np.int64))["median_us"] is None
     assert report._ratio(1.0, 0) is None and report._ratio(1.0, 4.0) == 0.25
+
+
+def testdrop_ratio_compares_rates_of_runs_of_different_length():
+    """A 600 s run against a 120 s baseline: the ratio is of drop fractions, not counts."""
+    ours = {"frames": 72000, "dropped": {"loop_skipped": 720}}
+    serial = {"frames": 14400, "dropped": {"loop_skipped": 288}}
+    variants = {"ours": ours, "serial": serial}
+    assert rig_markdown.drop_ratio(variants, "ours") == pytest.approx(0.5)
+    assert report.drop_fraction(ours) == pytest.approx(0.01)
+    assert rig_markdown.drop_ratio({"ours": ours, "serial": {**serial, "dropped": {"loop_skipped": 0}}},
+                                    "ours") is None
