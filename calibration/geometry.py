@@ -186,7 +186,15 @@ def eye_position_mm(geom: DisplayGeometry) -> np.ndarray:
 
 def frustum_matrix(left: float, right: float, bottom: float, top: float, near: float, far: float) -> np.ndarray:
     """OpenGL ``glFrustum`` matrix, (4, 4) float64, for extents on the near plane."""
-    proj = np.zeros((4, 4))
+    return frustum_matrix_into(np.zeros((4, 4)), left, right, bottom, top, near, far)
+
+
+def frustum_matrix_into(proj: np.ndarray, left: float, right: float, bottom: float, top: float,
+                        near: float, far: float) -> np.ndarray:
+    """Write the ``glFrustum`` matrix into ``proj`` ((4, 4) float64, its zeros kept) and return it.
+
+    Allocation-free, for the per-slot head-tracked camera; :func:`frustum_matrix` allocates.
+    """
     proj[0, 0] = 2.0 * near / (right - left)
     proj[0, 2] = (right + left) / (right - left)
     proj[1, 1] = 2.0 * near / (top - bottom)

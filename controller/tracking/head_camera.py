@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from calibration.geometry import frustum_matrix_into
+
 
 class HeadCamera:
     """Per-slot view and projection matrices from an eye position (allocation-free per update).
@@ -93,14 +95,7 @@ class HeadCamera:
         s = self.near / d
         left, right = self._dots[0, 0] * s, self._dots[1, 0] * s
         bottom, top = self._dots[0, 1] * s, self._dots[2, 1] * s
-        n, f, p = self.near, self.far, self.proj
-        p[0, 0] = 2.0 * n / (right - left)
-        p[0, 2] = (right + left) / (right - left)
-        p[1, 1] = 2.0 * n / (top - bottom)
-        p[1, 2] = (top + bottom) / (top - bottom)
-        p[2, 2] = -(f + n) / (f - n)
-        p[2, 3] = -2.0 * f * n / (f - n)
-        p[3, 2] = -1.0
+        frustum_matrix_into(self.proj, left, right, bottom, top, self.near, self.far)
         self.view[:3, :3] = self._axes
         np.matmul(self._axes, eye, out=self._tmp3)
         self.view[:3, 3] = -self._tmp3
