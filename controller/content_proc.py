@@ -213,9 +213,10 @@ class _Worker:
         from controller.clock import MonotonicClock
         from controller.parts import open_model
         from controller.session_factory import SessionFactory
+        self.priority, self.role = (int(realtime.get("priority", 0)) if realtime else 0), "content"
         if realtime:
             from controller.realtime import apply_role
-            apply_role("content", realtime.get("priority", 0), realtime.get("cpus"))
+            apply_role(self.role, self.priority, realtime.get("cpus"))
         self.clock = MonotonicClock()
         from controller.parts import head_camera_factory
         self.factory = SessionFactory(cfg, open_model(cfg), None, with_log=False,
@@ -247,6 +248,7 @@ class _Worker:
             _, generation, mode, seed, trial, behaviour = msg
             self.engine, self.schedule = self.factory.engine(), None
             self.engine.set_mode(mode, seed, self._trial(trial), behaviour)
+            self._follow_mode()
             self.ring.reset(generation)
             self.conn.send(("started", generation))
         elif kind == "anchor":
@@ -260,11 +262,21 @@ class _Worker:
                 self.conn.send(("refused", request, str(exc), exc.hint))
                 return
             self.engine.set_mode(mode, seed, loaded, behaviour)
+            self._follow_mode()
             self.conn.send(("applied", request, self.ring.produced, self.engine.steps))
         elif kind == "stop":
             self.engine = None
         elif kind == "close":
             self.running = False
+
+    def _follow_mode(self) -> None:
+        """With the real-time layout on: SCHED_FIFO above the rasterisers while in closed-loop mode
+        (a 6 ms lead), SCHED_OTHER at a high weight otherwise (controller/realtime.py ``LAYOUT``)."""
+        role = "content_closedloop" if self.engine.mode == Mode.CLOSEDLOOP else "content"
+        if self.priority > 0 and role != self.role:
+            from controller.realtime import apply_role
+            apply_role(role, self.priority)
+            self.role = role
 
     def _wanted(self, now_ns: int) -> int:
         """Slots that should exist now: those due within ``lead`` slots (before the anchor:

@@ -15,6 +15,8 @@ sync          ``vpigeon-sync-*``           SCHED_FIFO P - 2
 log           ``vpigeon-session-log``      SCHED_FIFO P - 4
 tracking      the tracker process          SCHED_FIFO P - 6
 python        other Python threads         SCHED_FIFO P - 8 (control socket, status)
+content_cl    the content process while    SCHED_FIFO P - 9
+              in closed-loop mode
 render        llvmpipe's ``llvmpipe-N``    SCHED_FIFO P - 10
 content       the content process          SCHED_OTHER, nice -10
 ============  ===========================  =========================================
@@ -25,7 +27,12 @@ so every Python thread of the loop process is real-time, above the
 rasterisers; the content process is CPU-heavy with plenty of lead, and as
 SCHED_FIFO it held a CPU against the kernel's ordinary-priority pty / USB
 flush work that carries the pulses (the loop also sleeps ``loop.pulse_yield_us``
-right after each pulse, so that work gets the loop's CPU).
+right after each pulse, so that work gets the loop's CPU). In closed-loop mode
+the content process has only ``tracking.content_lead_us`` (6 ms) to compute a
+slot, and as SCHED_OTHER the rasterisers starved it (10 minutes at 200 Hz: 8.8 %
+of slots dropped, receive -> present p99 13.3 ms), so while the session is in
+closed-loop mode it runs SCHED_FIFO just above the rasterisers
+(``Role.CONTENT_CLOSED_LOOP``; the content process switches on each mode change).
 
 ``sys.setswitchinterval`` is set too (default 0.5 ms): a lower-priority
 Python thread holding the GIL is asked to drop it after that long, instead of
@@ -67,6 +74,7 @@ class Role(enum.Enum):
     PYTHON = "python"  # any other Python thread of the loop process (control socket, status)
     RENDER = "render"  # llvmpipe's rasteriser threads (native)
     CONTENT = "content"  # the content process
+    CONTENT_CLOSED_LOOP = "content_closedloop"  # the content process while in closed-loop mode
     OTHER = "other"  # native threads of unknown job: left alone
 
 
@@ -84,9 +92,11 @@ class Policy:
 #: the rasterisers stay SCHED_FIFO (as SCHED_OTHER, even at nice -10, frames were not finished in
 #: time under load); the content process, CPU-heavy but with ~130 ms of lead, runs SCHED_OTHER at
 #: nice -10, so it does not hold a CPU against the kernel's own I/O work (the pty / USB-serial
-#: flush that carries the pulses runs in an ordinary-priority kworker).
+#: flush that carries the pulses runs in an ordinary-priority kworker). In closed-loop mode the
+#: content process has a 6 ms lead, not ~130 ms: it runs SCHED_FIFO just above the rasterisers.
 LAYOUT = {Role.LOOP: Policy(0), Role.SYNC: Policy(-2), Role.LOG: Policy(-4), Role.TRACKING: Policy(-6),
-          Role.PYTHON: Policy(-8), Role.RENDER: Policy(-10), Role.CONTENT: Policy(None, -10)}
+          Role.PYTHON: Policy(-8), Role.CONTENT_CLOSED_LOOP: Policy(-9), Role.RENDER: Policy(-10),
+          Role.CONTENT: Policy(None, -10)}
 
 #: (thread-name pattern, role): Python thread names, or the kernel's comm for native threads
 THREAD_ROLES = (("MainThread", Role.LOOP), ("vpigeon-loop", Role.LOOP), ("llvmpipe-*", Role.RENDER),

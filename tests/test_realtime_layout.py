@@ -8,6 +8,7 @@ import threading
 import pytest
 
 from conftest import require, require_egl
+from helpers.bridge import wait_for
 from controller.realtime import (Role, enter_realtime, leave_realtime, role_nice, role_of, role_priority,
                                  thread_table)
 
@@ -103,6 +104,38 @@ def test_content_process_runs_at_its_role(rig_bundle):
         assert int(fields[16]) == role_nice(Role.CONTENT, LOOP_PRIORITY) < 0
     finally:
         content.close()
+
+
+def _sched(pid: int) -> tuple[int, int, int]:
+    """(policy, rt priority, nice) of process ``pid`` from /proc."""
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return int(fields[38]), int(fields[37]), int(fields[16])
+
+
+def test_content_process_is_real_time_only_while_in_closed_loop(rig_bundle):
+    """A 6 ms lead in closed-loop mode: FIFO just above the rasterisers; back to SCHED_OTHER after."""
+    _require_fifo()
+    from controller import config
+    from controller.content_proc import ContentProcess
+    closed = (os.SCHED_FIFO, role_priority(Role.CONTENT_CLOSED_LOOP, LOOP_PRIORITY))  # (nice: no effect)
+    other = (os.SCHED_OTHER, 0, role_nice(Role.CONTENT, LOOP_PRIORITY))
+    assert role_priority(Role.RENDER, LOOP_PRIORITY) < closed[1] < role_priority(Role.PYTHON, LOOP_PRIORITY)
+    from controller.parts import open_tracker
+    cfg = config.from_dict({"model": {"bundle": str(rig_bundle)},
+                            "tracking": {"url": "sim://circle?rate_hz=200", "behaviour": "orient",
+                                         "allow_uncalibrated": True}})
+    tracker = open_tracker(cfg)
+    content = ContentProcess(cfg, 16, 4, {"priority": LOOP_PRIORITY}, tracker_fd=tracker.fd)
+    try:
+        content.start("closedloop", 1, None)  # waits for the child's reply: the role is applied by then
+        assert _sched(content.proc.pid)[:2] == closed
+        request = content.set_mode("generate", 1, None)
+        assert wait_for(lambda: (content.poll(), any(a[0] == request for a in content.applied))[1], 30.0)
+        assert _sched(content.proc.pid) == other
+    finally:
+        content.close()
+        tracker.close()
 
 
 def test_the_daemon_logs_the_layout_it_applied(tmp_path, rig_bundle):
