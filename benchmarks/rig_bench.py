@@ -62,6 +62,9 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--load", type=int, default=0, help="CPU-burning processes beside the rig (default 0)")
     p.add_argument("--fifo", choices=("off", "on"), default="off",
                    help="the real-time layout (SCHED_FIFO by role) for every variant (default off)")
+    p.add_argument("--kernel-workers", type=int, default=0, metavar="PRIORITY",
+                   help="with --fifo on: the kernel's kworker threads at SCHED_FIFO PRIORITY during every "
+                        "variant (realtime.kernel_workers_priority; default 0: left alone)")
     p.add_argument("--render-ahead", type=int, default=-1,
                    help="frames rendered ahead by the pipelined loop (default -1: the target's, 2 headless, 1 window)")
     p.add_argument("--content", choices=("process", "inline"), default="process",
@@ -178,7 +181,8 @@ def run_all(args, work_dir: Path) -> tuple[dict, dict, dict]:
             seconds = args.serial_seconds if name == "serial" and args.serial_seconds else args.seconds
             spec = RunSpec(seconds, size, mode, trial, url, prio, ahead, samples=args.samples,
                            trace_memory=args.tracemalloc, content=args.content, target=args.target,
-                           tracking_url=track, content_lead_us=args.content_lead_us)
+                           tracking_url=track, content_lead_us=args.content_lead_us,
+                           kernel_workers_priority=args.kernel_workers if prio else 0)
             runs[name] = run_rig(spec, work_dir / name, min(warmup_s, seconds / 5))
         info["gl"] = next(iter(runs.values()))["totals"]["render"] if runs else None
     if args.naive_seconds > 0:
@@ -217,7 +221,7 @@ def build_report(args, argv: list[str], summaries: dict, info: dict) -> dict:
                  "resolution": args.resolution, "mode": args.mode,
                  "load": args.load, "device": args.device, "rate_hz": 120.0, "samples": args.samples,
                  "fifo": args.fifo, "render_ahead": args.render_ahead, "content": args.content,
-                 "target": args.target, "x_display": info.get("x_display"),
+                 "kernel_workers": args.kernel_workers, "target": args.target, "x_display": info.get("x_display"),
                  **({"tracker": args.tracker, "tracker_hz": args.tracker_hz,
                      "content_lead_us": args.content_lead_us} if args.mode == "closedloop" else {})},
         "machine": machine(info.get("gl")), "bundle": bundle_info(), "info": info, "variants": summaries,

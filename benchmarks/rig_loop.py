@@ -63,6 +63,8 @@ class RunSpec:
         ``tracking.url`` (closed-loop benchmark; "" = none).
     content_lead_us : int
         ``tracking.content_lead_us``.
+    kernel_workers_priority : int
+        ``realtime.kernel_workers_priority`` (0 = the kernel's workers left alone).
     """
 
     seconds: float
@@ -79,6 +81,7 @@ class RunSpec:
     target: str = "headless"
     tracking_url: str = ""
     content_lead_us: int = 6000
+    kernel_workers_priority: int = 0
 
 
 def rig_table(spec: RunSpec, work_dir: Path) -> dict:
@@ -94,7 +97,8 @@ def rig_table(spec: RunSpec, work_dir: Path) -> dict:
         "session": {"log_dir": str(work_dir / "sessions"), "mode": spec.mode,
                     "trial": str(spec.trial) if spec.trial else ""},
         "loop": {"render_ahead": spec.render_ahead, "content": spec.content},
-        "realtime": {"fifo_priority": spec.fifo_priority},
+        "realtime": {"fifo_priority": spec.fifo_priority,
+                     "kernel_workers_priority": spec.kernel_workers_priority},
         "control": {"socket": str(work_dir / "bench.sock")},
         **({"tracking": {"url": spec.tracking_url, "allow_uncalibrated": True, "behaviour": "orient",
                          "content_lead_us": spec.content_lead_us}} if spec.tracking_url else {}),
@@ -143,7 +147,8 @@ def run_rig(spec: RunSpec, work_dir: Path, warmup_s: float) -> dict:
         sampler = MemorySampler(int(spec.seconds * 2) + 64, pids=[child] if child else [],
                                 trace_after_s=warmup_s if spec.trace_memory else None).start()
         r = cfg.realtime
-        rt = enter_realtime(r.fifo_priority, r.cpu, r.mlockall, r.gc_freeze, r.switch_interval_us)
+        rt = enter_realtime(r.fifo_priority, r.cpu, r.mlockall, r.gc_freeze, r.switch_interval_us,
+                            r.kernel_workers_priority)
         cpu0, wall0, child_cpu0 = os.times(), time.monotonic_ns(), _child_cpu_s(child)
         try:
             rig.loop.run()

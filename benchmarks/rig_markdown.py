@@ -24,7 +24,8 @@ def _runs(results: list[dict]):
     for res in results:
         spec = res["spec"]
         what = (f"{spec['mode']} {spec['resolution']}, {spec['seconds']:g} s, load {spec['load']}, "
-                f"{spec['device']}, fifo {spec.get('fifo', '?')}")
+                f"{spec['device']}, fifo {spec.get('fifo', '?')}"
+                + (f", kworkers FIFO {spec['kernel_workers']}" if spec.get("kernel_workers") else ""))
         for name, v in res["variants"].items():
             yield res, what, name, v
 

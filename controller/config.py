@@ -114,6 +114,7 @@ class RealtimeConfig:
     mlockall: bool = False
     gc_freeze: bool = True
     switch_interval_us: int = 500  # sys.setswitchinterval: how long another thread may hold the GIL
+    kernel_workers_priority: int = 0  # SCHED_FIFO of the kernel's kworker threads while running (0: off)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,6 +225,7 @@ RULES = {
     "loop.pulse_yield_us": Num(0, 2000, integer=True),
     "realtime.switch_interval_us": Num(50, 100_000, integer=True),
     "realtime.fifo_priority": Num(0, 99, integer=True),
+    "realtime.kernel_workers_priority": Num(0, 99, integer=True),
     "realtime.cpu": Num(-1, 4095, integer=True),
     **config_tracking.RULES,
 }

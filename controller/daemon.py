@@ -161,7 +161,8 @@ class Daemon:
             self._close()
             raise
         r = self.cfg.realtime
-        rt = enter_realtime(r.fifo_priority, r.cpu, r.mlockall, r.gc_freeze, r.switch_interval_us)
+        rt = enter_realtime(r.fifo_priority, r.cpu, r.mlockall, r.gc_freeze, r.switch_interval_us,
+                            r.kernel_workers_priority)
         self.factory.extra_meta["realtime"] = rt.as_dict()
         restore = self._install_signals()
         status = threading.Thread(target=self._status_loop, name="vpigeon-status", daemon=True)

@@ -171,8 +171,11 @@ class RealtimeReport:
     previous_switch_interval_s: float = 0.0
     previous_affinity: tuple = ()
     threads: list = dataclasses.field(default_factory=list)
+    kernel_workers: dict = dataclasses.field(default_factory=dict)  # KernelWorkerBoost.as_dict()
 
     def as_dict(self) -> dict:
+        if getattr(self, "boost", None) is not None:
+            self.kernel_workers = self.boost.as_dict()
         return dataclasses.asdict(self)
 
 
@@ -253,7 +256,8 @@ def _mlockall() -> None:
 
 
 def enter_realtime(fifo_priority: int = 0, cpu: int = -1, lock_memory: bool = False,
-                   freeze_gc: bool = True, switch_interval_us: int = 500) -> RealtimeReport:
+                   freeze_gc: bool = True, switch_interval_us: int = 500,
+                   kernel_workers_priority: int = 0) -> RealtimeReport:
     """Apply the real-time layout to the process, the calling thread being the loop.
 
     Parameters
@@ -269,6 +273,9 @@ def enter_realtime(fifo_priority: int = 0, cpu: int = -1, lock_memory: bool = Fa
         ``gc.freeze()`` then ``gc.disable()``.
     switch_interval_us : int
         ``sys.setswitchinterval`` (µs); 0 leaves it alone.
+    kernel_workers_priority : int
+        SCHED_FIFO priority of the kernel's ``kworker`` threads while the rig runs
+        (:mod:`controller.kernel_workers`); 0 leaves them alone.
     """
     report = RealtimeReport(previous_switch_interval_s=sys.getswitchinterval())
     if fifo_priority <= 0 and os.sched_getscheduler(0) == os.SCHED_FIFO:
@@ -294,6 +301,9 @@ def enter_realtime(fifo_priority: int = 0, cpu: int = -1, lock_memory: bool = Fa
         report.affinity = _try(f"CPU affinity {cpu}", lambda: os.sched_setaffinity(0, {cpu}))
     if lock_memory:
         report.mlockall = _try("mlockall", _mlockall)
+    if kernel_workers_priority > 0:
+        from controller.kernel_workers import KernelWorkerBoost
+        report.boost = KernelWorkerBoost(kernel_workers_priority).start()
     return report
 
 
@@ -316,3 +326,6 @@ def leave_realtime(report: RealtimeReport) -> None:
     if report.mlockall is True:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
         libc.munlockall()
+    if getattr(report, "boost", None) is not None:
+        report.boost.close()
+        report.boost = None
