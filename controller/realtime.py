@@ -327,5 +327,6 @@ def leave_realtime(report: RealtimeReport) -> None:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
         libc.munlockall()
     if getattr(report, "boost", None) is not None:
+        report.kernel_workers = report.boost.as_dict()  # what was raised, for the report after
         report.boost.close()
         report.boost = None

@@ -77,5 +77,6 @@ def test_enter_realtime_raises_the_workers_and_leave_restores_them():
         assert all(os.sched_getscheduler(p) == os.SCHED_FIFO for p in raised if p in alive)
     finally:
         leave_realtime(report)
+    assert report.as_dict()["kernel_workers"] == {"priority": 1, "raised": len(raised), "refused": None}
     alive = set(kernel_worker_pids())
     assert all(os.sched_getscheduler(p) == before[p] for p in raised if p in alive)
