@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import gc
 import time
+from collections import Counter
 import tracemalloc
 
 from controller.clock import FakeClock
@@ -32,19 +33,35 @@ def _settle(client, timeout_s: float = 10.0) -> None:
     assert not ledger.in_flight(), client.counters()
 
 
-def _simulate(client, clock, first: int, frames: int) -> int:
-    """Run ``frames`` frames from frame id ``first``; return how many were SENT."""
-    sent = 0
+def _catch_up(client, presented: int, timeout_s: float = 10.0) -> None:
+    """Wait (real time) until the reader has taken up the photodiode edges of the first
+    ``presented`` frames, so the fake clock never runs ahead of a reader that a loaded machine
+    preempts (the simulated photodiode misses a present it is handed after the fact)."""
+    deadline = time.monotonic() + timeout_s
+    while client.counters()["photodiode_events"] < presented and time.monotonic() < deadline:
+        time.sleep(0.0002)
+
+
+def _simulate(client, clock, first: int, frames: int) -> Counter:
+    """Run ``frames`` frames from frame id ``first``; return the count of each send status.
+
+    A pulse is CONTENDED (not sent, never waited for) when the reader thread is writing a
+    clock-sync PING at that instant; on a loaded machine a reader preempted in its write makes
+    a run of them. Every other status would be a fault here.
+    """
+    statuses = Counter()
     for k in range(first, first + frames):
         clock.advance(PERIOD_NS)
         client.on_present(k % 2 == 0, clock.now_ns())
-        sent += client.send_pulse(k) is PulseStatus.SENT
+        statuses[client.send_pulse(k)] += 1
         if k % 12 == 11:
             _settle(client)
+            _catch_up(client, k - 2)
         if k % 120 == 119:  # once a simulated second: what the log writer takes
             client.drain_acks(), client.drain_photodiode(), client.drain_missing(), client.drain_events()
             client.counters()
-    return sent
+    assert set(statuses) <= {PulseStatus.SENT, PulseStatus.CONTENDED}, statuses
+    return statuses
 
 
 def test_traced_memory_is_flat_over_simulated_minutes():
@@ -56,11 +73,11 @@ def test_traced_memory_is_flat_over_simulated_minutes():
         # 20 s: every bounded ring (pin log 8.5 s, 64-sample clock-sync window at 4 PINGs/s) has
         # turned over once under tracing, so replacing an old entry no longer counts as growth
         warm = 20 * 120
-        assert _simulate(client, clock, 0, warm) == warm
+        sent = _simulate(client, clock, 0, warm)[PulseStatus.SENT]
         gc.collect()
         base = tracemalloc.get_traced_memory()[0]
         measured = 90 * 120  # 90 more simulated seconds
-        assert _simulate(client, clock, warm, measured) == measured
+        sent += _simulate(client, clock, warm, measured)[PulseStatus.SENT]
         gc.collect()
         growth = tracemalloc.get_traced_memory()[0] - base
         tracemalloc.stop()
@@ -68,8 +85,9 @@ def test_traced_memory_is_flat_over_simulated_minutes():
     finally:
         tracemalloc.stop()
         client.close()
-    assert c["acked"] == warm + measured and c["photodiode_events"] >= warm + measured - 2  # 9 ms display latency
-    assert c["heartbeats"] >= 109 and c["pongs"] >= 2 * 109  # minutes of device time did pass
+    assert c["acked"] == sent == c["pulses_sent"] and sent + c["pulses_contended"] == warm + measured
+    assert c["photodiode_events"] >= warm + measured - 2, str(c)  # 9 ms display latency
+    assert c["heartbeats"] >= 109 and c["pongs"] >= 2 * 109, str(c)  # minutes of device time did pass
     assert len(tr.device.pin_log) == tr.device.pin_log.maxlen
     # 10,800 frames: a leak of one 16-byte object per frame would be 173 kB (measured: ~6 kB)
     assert growth < 64 * 1024, growth

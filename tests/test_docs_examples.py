@@ -22,6 +22,7 @@ NOT_RUN = {
     ("README.md", "python3 -m venv /opt/vpigeon && /opt/vpigeon/bin/pip install ."),
     ("README.md", "systemctl start vpigeon-x.service"),
     ("docs/calibration.md", "vpigeon calibrate display --config rig.toml --show"),
+    ("docs/bundle.md", "make bundle        # OPENBLAS_NUM_THREADS=1 nice -n 10 .venv/bin/python -m model_export.recipe"),
     ("docs/performance.md", "Xvfb :71 -screen 0 1280x720x24 -nolisten tcp &"),
     ("docs/performance.md", "mkdir -p /tmp/vp-d9976e4 build/paper && git archive d9976e4 | tar -x -C /tmp/vp-d9976e4"),
     ("docs/performance.md", "vpigeon bench model --model build/paper-2layer --test-data build/paper/test.npz "

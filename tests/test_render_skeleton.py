@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 from controller.render.mesh import rot_y
 from controller.render.pigeon_model import (
@@ -52,6 +52,9 @@ def test_rigid_bones_are_the_segment_poses(pose):
 
 @settings(max_examples=60, deadline=None)
 @given(poses)
+@example(compose_pose((0.0, 0.0), 0.0, body_pitch_deg=-7.0, head=LocalPart((30.0, 0.0, 40.0), 0.0, 0.0),
+                      left_foot=LocalPart((0.0, 24.0, 0.0)),
+                      right_foot=LocalPart((37.0, -24.0, 30.0), 0.0, 20.0)))  # a raised foot far forward
 def test_legs_run_from_hip_to_ankle_and_the_heel_bends_backwards(pose):
     pos, rot = pose
     bones = PigeonSkeleton().update(pos, rot)
@@ -65,8 +68,12 @@ def test_legs_run_from_hip_to_ankle_and_the_heel_bends_backwards(pose):
         heel = _apply(tibia, (DIMS.tibia_mm, 0, 0))
         np.testing.assert_allclose(tarsus[:3, 3], heel, atol=1e-3)
         np.testing.assert_allclose(_apply(tarsus, (DIMS.tarsus_mm, 0, 0)), ankle, atol=1e-2)
-        mid = 0.5 * (hip + ankle)
-        assert (heel - mid) @ (rot[0] @ unpitch)[:, 0] <= 1e-3   # heel behind the hip-ankle line
+        # heel behind the hip-ankle line: along the body's forward axis with its component along
+        # that line removed (tibia and tarsus differ in length, so the heel is not above the
+        # line's midpoint, and a steep line would otherwise leak that offset into "forward")
+        line = (ankle - hip) / np.linalg.norm(ankle - hip)
+        forward = (rot[0] @ unpitch)[:, 0]
+        assert (heel - hip) @ (forward - (forward @ line) * line) <= 1e-3
         for M in (tibia, tarsus):                            # y, z orthonormal, x along bone
             R = M[:3, :3]
             np.testing.assert_allclose(R[:, 1:].T @ R[:, 1:], np.eye(2), atol=1e-5)
