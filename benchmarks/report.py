@@ -139,8 +139,7 @@ def summarize(run: dict, period_ns: int) -> dict:
         "cpu_per_frame": {**percentiles_us(run["cpu_ns"]),
                           "process_mean_us": totals["process_cpu_s"] * 1e6 / max(n, 1),
                           "processes_mean_us": cpu_s * 1e6 / max(n, 1)},
-        "dropped": {"loop_skipped": int((~shown).sum()), "fraction": float((~shown).sum()) / max(n, 1),
-                    "by_reason": _drop_reasons(run),
+        "dropped": {"loop_skipped": int((~shown).sum()), "by_reason": _drop_reasons(run),
                     "grid_slots_without_new_frame": grid_slots_without_new_frame(
                         run["scheduled_ns"], run["presented_ns"], period_ns)},
         "present_source": present_sources(run),
@@ -150,9 +149,27 @@ def summarize(run: dict, period_ns: int) -> dict:
     }
 
 
+#: ratio name -> (variant, its baseline); ``NAME_vs_naive`` pairs a variant with ``naive``
+RATIO_PAIRS = {"ours": ("ours", "serial"), "closedloop": ("closedloop", "open")}
+
+
+def ratio_pair(name: str) -> tuple[str, str]:
+    """(variant, baseline) of the ratio called ``name`` in a result's ``ratios``."""
+    return RATIO_PAIRS.get(name, (name.removesuffix("_vs_naive"), "naive"))
+
+
 def drop_fraction(v: dict) -> float:
-    """Dropped slots / slots of one run (results written before ``fraction`` existed too)."""
+    """Dropped slots / slots of one run's summary."""
     return v["dropped"]["loop_skipped"] / max(v["frames"], 1)
+
+
+def drop_ratio(variants: dict, name: str) -> float | None:
+    """Drop fraction of ratio ``name``'s variant / its baseline's (the runs may differ in length);
+    None when either is missing or the baseline dropped nothing."""
+    mine, base = ratio_pair(name)
+    if mine not in variants or base not in variants:
+        return None
+    return _ratio(drop_fraction(variants[mine]), drop_fraction(variants[base]))
 
 
 def _ratio(a, b):

@@ -206,13 +206,9 @@ def _load_trial(trial):
 
 
 def build_report(args, argv: list[str], summaries: dict, info: dict) -> dict:
-    serial = summaries.get("serial")
     rig_names = [n for n in summaries if n != "naive"]
-    ratios = {}
-    if serial is not None and "ours" in summaries:
-        ratios["ours"] = report.ratios(summaries["ours"], serial)
-    if "closedloop" in summaries and "open" in summaries:
-        ratios["closedloop"] = report.ratios(summaries["closedloop"], summaries["open"])
+    ratios = {name: report.ratios(summaries[mine], summaries[base])
+              for name, (mine, base) in report.RATIO_PAIRS.items() if mine in summaries and base in summaries}
     if "naive" in summaries:
         ratios.update({f"{n}_vs_naive": report.ratios(summaries[n], summaries["naive"]) for n in rig_names})
     return {

@@ -24,7 +24,7 @@ import numpy as np
 from benchmarks.probes import MemorySampler, TimedModel, TimedRing, peak_rss_bytes
 from controller import config as rig_config
 from controller.daemon import open_rig
-from controller.realtime import enter_realtime, leave_realtime
+from controller.realtime import enter_realtime, leave_realtime, read_proc_stat
 from controller.session_read import read_frames, read_meta
 
 
@@ -177,8 +177,7 @@ def _child_cpu_s(pid: int | None) -> float:
     if not pid:
         return 0.0
     try:
-        with open(f"/proc/{pid}/stat") as fh:
-            fields = fh.read().rsplit(")", 1)[1].split()
+        _, fields = read_proc_stat(f"/proc/{pid}/stat")
     except OSError:
         return 0.0
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")

@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+from benchmarks import report
+
 
 def _f(v, digits: int = 0) -> str:
     return "–" if v is None else f"{v:,.{digits}f}"
@@ -57,19 +59,6 @@ def stage_table(results: list[dict]) -> str:
     return "\n".join(rows)
 
 
-#: ratio name -> (variant, baseline) as benchmarks/rig_bench.py pairs them
-_RATIO_PAIRS = {"ours": ("ours", "serial"), "closedloop": ("closedloop", "open")}
-
-
-def drop_ratio(variants: dict, ratio_name: str) -> float | None:
-    """Drop rate of a variant / its baseline's (the runs may differ in length)."""
-    mine, base = _RATIO_PAIRS.get(ratio_name, (ratio_name.removesuffix("_vs_naive"), "naive"))
-    if mine not in variants or base not in variants:
-        return None
-    rate = [variants[k]["dropped"]["loop_skipped"] / max(variants[k]["frames"], 1) for k in (mine, base)]
-    return None if rate[1] == 0 else rate[0] / rate[1]
-
-
 def ratio_table(results: list[dict]) -> str:
     figs = ("present_lateness", "wake_lateness", "pulse_to_edge", "cpu_per_frame")
     rows = ["| run | ratio | " + " | ".join(f"{f} (median, p99.9)" for f in figs) + " | dropped fraction |",
@@ -78,7 +67,7 @@ def ratio_table(results: list[dict]) -> str:
         spec = res["spec"]
         what = f"{spec['mode']} {spec['resolution']}, load {spec['load']}"
         for name, r in res["ratios"].items():
-            drop = _f(drop_ratio(res["variants"], name), 3)
+            drop = _f(report.drop_ratio(res["variants"], name), 3)  # also for results of older versions
             cells = [f"{_f(r[f]['median_us'], 3)}, {_f(r[f]['p99_9_us'], 3)}" for f in figs]
             rows.append(f"| {what} | {name} | " + " | ".join(cells) +
                         f" | {drop} |")

@@ -38,6 +38,7 @@ from benchmarks.load import CpuBurners, fifo_permitted
 from benchmarks.soak_device import PluggableDevice
 from benchmarks.soak_faults import FAULT_KINDS, inject, plan
 from benchmarks.soak_table import print_table, targets
+from controller.realtime import read_proc_stat
 from vpigeon.errors import ConfigError
 
 LOOP_FIFO, DEVICE_FIFO = 50, 70
@@ -118,17 +119,17 @@ def _children(pid: int) -> list[int]:
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
-                stat = (d / "stat").read_text()
+                _, fields = read_proc_stat(str(d / "stat"))
             except OSError:
                 continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            if int(fields[1]) == pid:
                 out.append(int(d.name))
     return out
 
 
 def _cpu_s(pid: int) -> float:
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        _, fields = read_proc_stat(f"/proc/{pid}/stat")
     except OSError:
         return -1.0
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")

@@ -24,6 +24,8 @@ import logging
 import os
 import threading
 
+from controller.realtime import Role, read_proc_stat, step_down
+
 logger = logging.getLogger(__name__)
 
 #: the parent of every kernel thread (kthreadd)
@@ -39,13 +41,10 @@ def kernel_worker_pids(proc: str = "/proc") -> list[int]:
         if not entry.isdigit():
             continue
         try:
-            with open(f"{proc}/{entry}/stat") as fh:
-                stat = fh.read()
+            comm, fields = read_proc_stat(f"{proc}/{entry}/stat")
         except OSError:
             continue  # it ended
-        comm = stat[stat.index("(") + 1:stat.rindex(")")]
-        ppid = int(stat[stat.rindex(")") + 2:].split()[1])
-        if ppid == KTHREADD_PID and comm.startswith("kworker"):
+        if int(fields[1]) == KTHREADD_PID and comm.startswith("kworker"):  # field 4: ppid
             out.append(int(entry))
     return sorted(out)
 
@@ -109,7 +108,6 @@ class KernelWorkerBoost:
         return self
 
     def _run(self) -> None:
-        from controller.realtime import Role, step_down
         step_down(Role.PYTHON)  # created by the loop thread: not at the loop's priority
         while not self._stop.wait(REAPPLY_INTERVAL_S) and self.refused is None:
             self.apply()

@@ -138,6 +138,14 @@ def _apply(tid: int, role: Role, loop_priority: int) -> None:
     set_thread_policy(tid, role_priority(role, loop_priority), role_nice(role, loop_priority))
 
 
+def read_proc_stat(path: str) -> tuple[str, list[str]]:
+    """``(comm, fields)`` of a ``/proc/.../stat`` file: ``fields[0]`` is proc(5)'s field 3 (state),
+    so field N is ``fields[N - 3]``; comm may hold spaces and parentheses. Raises OSError."""
+    with open(path) as fh:
+        stat = fh.read()
+    return stat[stat.index("(") + 1:stat.rindex(")")], stat[stat.rindex(")") + 2:].split()
+
+
 def thread_table() -> list[dict]:
     """Every thread of this process: ``tid``, kernel ``comm``, Python ``name``, ``policy``, ``priority``.
 
@@ -147,12 +155,9 @@ def thread_table() -> list[dict]:
     out = []
     for entry in sorted(os.listdir("/proc/self/task"), key=int):
         try:
-            with open(f"/proc/self/task/{entry}/stat") as fh:
-                stat = fh.read()
+            comm, fields = read_proc_stat(f"/proc/self/task/{entry}/stat")
         except OSError:
             continue  # the thread ended
-        comm = stat[stat.index("(") + 1:stat.rindex(")")]
-        fields = stat[stat.rindex(")") + 2:].split()  # fields from 3 on
         tid = int(entry)
         out.append({"tid": tid, "comm": comm, "name": names.get(tid, comm), "python": tid in names,
                     "priority": int(fields[37]), "policy": int(fields[38]), "nice": int(fields[16])})

@@ -61,6 +61,14 @@ def require_program(program: str, install: str) -> str:
     return path  # type: ignore[return-value]
 
 
+def require_fifo() -> None:
+    """Skip (locally) or fail (in CI) unless this process may use SCHED_FIFO."""
+    from benchmarks.load import fifo_permitted
+
+    require("SCHED_FIFO (root, CAP_SYS_NICE or an rtprio limit)", fifo_permitted(1) is True,
+            "run as root, or allow it: `ulimit -r 99` / LimitRTPRIO=99 in the unit")
+
+
 def require_egl() -> None:
     """Skip (locally) or fail (in CI) unless a headless EGL OpenGL context can be made."""
     from controller.render.headless import egl_available

@@ -161,7 +161,7 @@ def testdrop_ratio_compares_rates_of_runs_of_different_length():
     ours = {"frames": 72000, "dropped": {"loop_skipped": 720}}
     serial = {"frames": 14400, "dropped": {"loop_skipped": 288}}
     variants = {"ours": ours, "serial": serial}
-    assert rig_markdown.drop_ratio(variants, "ours") == pytest.approx(0.5)
+    assert report.drop_ratio(variants, "ours") == pytest.approx(0.5)
     assert report.drop_fraction(ours) == pytest.approx(0.01)
-    assert rig_markdown.drop_ratio({"ours": ours, "serial": {**serial, "dropped": {"loop_skipped": 0}}},
-                                    "ours") is None
+    assert report.drop_ratio({"ours": ours, "serial": {**serial, "dropped": {"loop_skipped": 0}}},
+                             "ours") is None

@@ -53,21 +53,21 @@ def test_off_by_default_and_validated():
         config.from_dict({"realtime": {"kernel_workers_priority": 120}})
 
 
-def _permitted() -> bool:
+def _may_set(pid: int) -> bool:
+    """Whether this process may set ``pid``'s scheduling (probed by setting the policy it has)."""
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setscheduler(pid, os.sched_getscheduler(pid), os.sched_getparam(pid))
         return True
     except OSError:
         return False
 
 
 def test_enter_realtime_raises_the_workers_and_leave_restores_them():
-    require("SCHED_FIFO for other processes (root or CAP_SYS_NICE)", _permitted(),
-            "run as root, or grant CAP_SYS_NICE")
     workers = kernel_worker_pids()
     require("kworker threads visible in /proc (not in a PID namespace)", bool(workers),
             "run on the host or in a VM, not in a container with its own PID namespace")
+    require("permission to set other processes' scheduling (CAP_SYS_NICE)", _may_set(workers[0]),
+            "run as root, or grant CAP_SYS_NICE")
     before = {pid: os.sched_getscheduler(pid) for pid in workers}
     report = enter_realtime(0, freeze_gc=False, switch_interval_us=0, kernel_workers_priority=1)
     try:

@@ -7,26 +7,12 @@ import threading
 
 import pytest
 
-from conftest import require, require_egl
+from conftest import require_egl, require_fifo
 from helpers.bridge import wait_for
-from controller.realtime import (Role, enter_realtime, leave_realtime, role_nice, role_of, role_priority,
-                                 thread_table)
+from controller.realtime import (Role, enter_realtime, leave_realtime, read_proc_stat, role_nice, role_of,
+                                 role_priority, thread_table)
 
 LOOP_PRIORITY = 50
-
-
-def _fifo_permitted() -> bool:
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        return True
-    except OSError:
-        return False
-
-
-def _require_fifo():
-    require("SCHED_FIFO (root, CAP_SYS_NICE or an rtprio limit)", _fifo_permitted(),
-            "run as root, or allow it: `ulimit -r 99` / LimitRTPRIO=99 in the unit")
 
 
 def test_roles_and_priorities_are_ordered():
@@ -44,7 +30,7 @@ def test_roles_and_priorities_are_ordered():
 
 def test_layout_of_the_loop_process(tmp_path):
     require_egl()
-    _require_fifo()
+    require_fifo()
     from controller.records import FrameRing
     from controller.render.headless import HeadlessTarget
     from controller.session_log import SessionLog
@@ -91,31 +77,29 @@ def test_layout_of_the_loop_process(tmp_path):
     assert all(r["policy"] != os.SCHED_FIFO and r["nice"] >= 0 for r in thread_table())  # all undone
 
 
+def _sched(pid: int) -> tuple[int, int, int]:
+    """(policy, rt priority, nice) of process ``pid`` from /proc (fields 41, 40, 19)."""
+    _, fields = read_proc_stat(f"/proc/{pid}/stat")
+    return int(fields[38]), int(fields[37]), int(fields[16])
+
+
 def test_content_process_runs_at_its_role(rig_bundle):
-    _require_fifo()
+    require_fifo()
     from controller import config
     from controller.content_proc import ContentProcess
     content = ContentProcess(config.from_dict({"model": {"bundle": str(rig_bundle)}}), 16, 4,
                              {"priority": LOOP_PRIORITY})
     try:
-        with open(f"/proc/{content.proc.pid}/stat") as fh:
-            fields = fh.read().rsplit(")", 1)[1].split()
-        assert int(fields[38]) == os.SCHED_OTHER  # CPU-heavy: ordinary scheduling at a high weight
-        assert int(fields[16]) == role_nice(Role.CONTENT, LOOP_PRIORITY) < 0
+        policy, _, nice = _sched(content.proc.pid)
+        assert policy == os.SCHED_OTHER  # CPU-heavy: ordinary scheduling at a high weight
+        assert nice == role_nice(Role.CONTENT, LOOP_PRIORITY) < 0
     finally:
         content.close()
 
 
-def _sched(pid: int) -> tuple[int, int, int]:
-    """(policy, rt priority, nice) of process ``pid`` from /proc."""
-    with open(f"/proc/{pid}/stat") as fh:
-        fields = fh.read().rsplit(")", 1)[1].split()
-    return int(fields[38]), int(fields[37]), int(fields[16])
-
-
 def test_content_process_is_real_time_only_while_in_closed_loop(rig_bundle):
     """A 6 ms lead in closed-loop mode: FIFO just above the rasterisers; back to SCHED_OTHER after."""
-    _require_fifo()
+    require_fifo()
     from controller import config
     from controller.content_proc import ContentProcess
     closed = (os.SCHED_FIFO, role_priority(Role.CONTENT_CLOSED_LOOP, LOOP_PRIORITY))  # (nice: no effect)
@@ -140,7 +124,7 @@ def test_content_process_is_real_time_only_while_in_closed_loop(rig_bundle):
 
 def test_the_daemon_logs_the_layout_it_applied(tmp_path, rig_bundle):
     require_egl()
-    _require_fifo()
+    require_fifo()
     from controller import config
     from controller.daemon import Daemon
     from controller.session_read import read_meta
