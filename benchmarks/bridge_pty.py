@@ -178,7 +178,7 @@ def simavr_simulated_round_trips(log: Path, f_cpu_hz: float = 16e6) -> dict:
     pulse_at = {msg.frame_id: first for first, _, msg in rx if isinstance(msg, m.Pulse)}
     ping_rtt = [(last - ping_at[msg.token]) for _, last, msg in tx if isinstance(msg, m.Pong) and msg.token in ping_at]
     ack_rtt = [(last - pulse_at[msg.frame_id]) for _, last, msg in tx
-               if isinstance(msg, m.Ack) and msg.frame_id in pulse_at]
+               if isinstance(msg, (m.Ack, m.AckMask)) and msg.frame_id in pulse_at]
     to_ns = 1e9 / f_cpu_hz
     return {"ping_rtt_us": _stats_us([c * to_ns for c in ping_rtt]),
             "pulse_ack_us": _stats_us([c * to_ns for c in ack_rtt])}

@@ -103,7 +103,7 @@ def drive(path: str, pings: int, pulses: int) -> None:
             time.sleep(0.002)
         for i in range(pulses):
             seq += 1
-            _exchange(port, dec, m.Pulse(i, 0), seq & 0xFF, m.Ack)
+            _exchange(port, dec, m.Pulse(i, 0), seq & 0xFF, m.AckMask)
             time.sleep(0.002)
 
 
@@ -117,7 +117,7 @@ def analyse(uart_log: Path, edges_log: Path) -> dict:
     pings = [(f, msg.token) for f, _, msg in rx if isinstance(msg, m.Ping)]
     pongs = {msg.token: (d, msg) for _, d, msg in tx if isinstance(msg, m.Pong)}
     pulses = [(f, d, msg.frame_id) for f, d, msg in rx if isinstance(msg, m.Pulse)]
-    acks = {msg.frame_id: d for _, d, msg in tx if isinstance(msg, m.Ack)}
+    acks = {msg.frame_id: d for _, d, msg in tx if isinstance(msg, (m.Ack, m.AckMask))}
     ping_pong = [pongs[tok][0] - f for f, tok in pings if tok in pongs]
     turnaround = [(p.t_tx_us - p.t_rx_us) * CYCLES_PER_US for _, p in pongs.values()]
     pulse_ack = [acks[fid] - f for f, _, fid in pulses if fid in acks]

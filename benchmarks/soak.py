@@ -65,6 +65,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--fifo", type=int, default=LOOP_FIFO, help="realtime.fifo_priority of the daemon (default 50)")
     p.add_argument("--device-fifo", type=int, default=DEVICE_FIFO,
                    help="SCHED_FIFO of the host build and relay (default 70, above every rig thread)")
+    p.add_argument("--kernel-workers", type=int, default=0, metavar="PRIORITY",
+                   help="realtime.kernel_workers_priority of the daemon: kworkers at SCHED_FIFO (default 0: off)")
     p.add_argument("--relay", choices=("on", "off"), default="on",
                    help="the byte-corrupting relay between daemon and host build (off: no corrupt faults)")
     p.add_argument("--out", default=None, help="keep the session, edge logs and daemon log in this folder")
@@ -74,7 +76,8 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     return p
 
 
-def _rig_toml(out: Path, link: Path, size: tuple[int, int], seed: int, bundle: str, fifo: int) -> Path:
+def _rig_toml(out: Path, link: Path, size: tuple[int, int], seed: int, bundle: str, fifo: int,
+              kernel_workers: int = 0) -> Path:
     path = out / "rig.toml"
     path.write_text(f"""
 [display]
@@ -100,6 +103,7 @@ seed = {seed}
 socket = "{out / 'ctl.sock'}"
 [realtime]
 fifo_priority = {fifo}
+kernel_workers_priority = {kernel_workers}
 """)
     return path
 
@@ -230,7 +234,7 @@ def _settings(args) -> dict:
             "seconds": args.seconds if args.seconds is not None else args.minutes * 60, "seed": args.seed,
             "size": args.size, "burners": args.burners, "relay": args.relay, "kinds": kinds,
             "fifo": args.fifo if fifo_ok is True else 0, "device_fifo": args.device_fifo if fifo_ok is True else 0,
-            "fifo_permitted": fifo_ok}
+            "fifo_permitted": fifo_ok, "kernel_workers": args.kernel_workers if fifo_ok is True else 0}
 
 
 def run(args) -> dict:
@@ -243,7 +247,7 @@ def run(args) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     link = out / "ttyVPIGEON"
     faults = plan(run_["seconds"], args.seed, run_["kinds"], args.order, gap, durations=args.durations)
-    cfg = _rig_toml(out, link, size, args.seed, args.bundle, run_["fifo"])
+    cfg = _rig_toml(out, link, size, args.seed, args.bundle, run_["fifo"], run_["kernel_workers"])
     load0 = os.getloadavg()
     with PluggableDevice(firmware_binary("host"), out, link, run_["device_fifo"], args.seed,
                          args.relay == "on") as device, CpuBurners(args.burners):

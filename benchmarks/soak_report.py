@@ -4,7 +4,8 @@
 log, CLOCK_MONOTONIC µs) to the frame whose pulse made it: an ACKED frame's
 ``device_pulse_us`` is that edge's time exactly; an edge no ACKED frame
 names belongs to the latest frame whose pulse was written before it
-(``pulse_ns``). :func:`detection` finds, per fault, the daemon's first link
+(``pulse_ns``) -- logged FIRED (its ACK was lost and a later ACK_MASK said the
+edge happened) or an edge without ACK. :func:`detection` finds, per fault, the daemon's first link
 event after it. :func:`integrity` is ``PRAGMA integrity_check`` on the
 killed session, read-only.
 """
@@ -119,7 +120,12 @@ def account(frames: dict, edges: list, faults: list[dict], max_pulse_delay_ms: f
         matched.add(e[0])
         late["edge_minus_present"].append(e[1] - int(frames["presented_ns"][i]))
         late["edge_minus_send"].append(e[1] - int(frames["pulse_ns"][i]))
-    orphans = _orphan_edges([e for e in edges if e[0] not in matched], frames, faults, late)
+    unmatched = _orphan_edges([e for e in edges if e[0] not in matched], frames, faults, late)
+    fired_edges = [o for o in unmatched if o["frame_status"] == "fired"]  # ACK lost, logged FIRED from a later ACK
+    orphans = [o for o in unmatched if o["frame_status"] != "fired"]
+    fired_ids = {o["frame_id"] for o in fired_edges}
+    fired_no_edge = [_frame_ref(frames, i, faults) for i in np.flatnonzero(status == int(PulseStatus.FIRED))
+                     if int(frames["frame_id"][i]) not in fired_ids]
     for o in orphans:
         if o["cause"] == "unexplained" and o["edge_host_ns"] >= window_end:
             o["cause"] = "kill -9 tail"  # its ACK may have come after the last commit
@@ -138,6 +144,8 @@ def account(frames: dict, edges: list, faults: list[dict], max_pulse_delay_ms: f
         "acked_in_window": int((acked & in_window).sum()),
         "acked_with_edge": len(matched), "acked_without_edge": acked_no_edge[:LIST_MAX],
         "acked_without_edge_count": len(acked_no_edge),
+        "fired": int((status == int(PulseStatus.FIRED)).sum()), "fired_with_edge": len(fired_edges),
+        "fired_without_edge": fired_no_edge[:LIST_MAX], "fired_without_edge_count": len(fired_no_edge),
         "edges_without_ack": orphans[:LIST_MAX], "edges_without_ack_count": len(orphans),
         "window_end_ns": window_end,
         "edges_without_ack_by_status": dict(collections.Counter(o["frame_status"] for o in orphans)),

@@ -11,10 +11,13 @@ def targets(res: dict) -> dict:
     due = {k: v for k, v in det.items() if v["expected_event"]}
     worst = max((v["max_ms"] for v in due.values() if v["max_ms"] is not None), default=None)
     return {
-        "wire_equals_acked": {"value": {"edges_on_wire": acc["edges_on_wire"], "acked": acc["acked"],
-                                        "acked_without_edge": acc["acked_without_edge_count"],
-                                        "edges_without_ack": acc["edges_without_ack_in_window"]},
-                              "met": acc["acked_without_edge_count"] == 0 and acc["edges_without_ack_in_window"] == 0},
+        "wire_equals_logged_sent": {
+            "value": {"edges_on_wire": acc["edges_on_wire"], "acked": acc["acked"], "fired": acc.get("fired", 0),
+                      "acked_without_edge": acc["acked_without_edge_count"],
+                      "fired_without_edge": acc.get("fired_without_edge_count", 0),
+                      "edges_without_ack": acc["edges_without_ack_in_window"]},
+            "met": acc["acked_without_edge_count"] == 0 and acc.get("fired_without_edge_count", 0) == 0
+            and acc["edges_without_ack_in_window"] == 0},
         "every_unacked_edge_explained": {"value": acc["edges_without_ack_by_cause"].get("unexplained", 0),
                                          "met": acc["acked_without_edge_count"] == 0
                                          and "unexplained" not in acc["edges_without_ack_by_cause"]},
@@ -45,6 +48,7 @@ def print_table(res: dict) -> None:
           f"device plug-ins {len(res['device_instances'])}  faults {len(res['faults'])}")
     print(f"pulses on the wire {acc['edges_on_wire']}  logged ACKED {acc['acked']}  ACKED with edge "
           f"{acc['acked_with_edge']}  ACKED without edge {acc['acked_without_edge_count']}  "
+          f"logged FIRED {acc.get('fired', 0)} (with edge {acc.get('fired_with_edge', 0)})  "
           f"edges without ACK {acc['edges_without_ack_count']}")
     print(f"  edges without ACK by frame status {acc['edges_without_ack_by_status']}, by cause "
           f"{acc['edges_without_ack_by_cause']}")

@@ -68,8 +68,11 @@ class RenderTarget(Protocol):
 class SyncDevice(Protocol):
     """The sync-pulse device; ``firmware_bridge.host.SyncClient`` implements it."""
 
-    def send_pulse(self, frame_id: int) -> int:
+    def send_pulse(self, frame_id: int, presented_ns: int = -1) -> int:
         """Write the PULSE of ``frame_id`` now, from the calling (loop) thread, right after present.
+
+        ``presented_ns`` is the host ns the frame was presented at (-1: now);
+        the pulse's deadline counts from it.
 
         One non-blocking write; never blocks, never raises on I/O, never queues:
         a pulse that cannot go out now is not sent later. Returns a

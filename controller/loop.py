@@ -309,8 +309,12 @@ class RigLoop:
                 run.log.set_meta(key, value())
             run.log.close()
 
-    def _settle_pulses(self, timeout_ns: int = 500_000_000) -> None:
-        """Before the log closes: let the last pulses' ACKs (or their timeouts) arrive, <= 0.5 s."""
+    def _settle_pulses(self, timeout_ns: int = 1_000_000_000) -> None:
+        """Before the log closes: let the last pulses' ACKs (or their timeouts) arrive, <= 1 s.
+
+        Longer than the sync client's ACK timeout (0.5 s), so that a last pulse
+        whose ACK was lost ends ``no_ack`` in its row rather than ``sent``.
+        """
         counters = getattr(self.device, "counters", None)
         if counters is None:
             return

@@ -36,6 +36,7 @@ import numpy as np
 
 
 from controller.realtime import Role, step_down
+from firmware_bridge import messages as m
 from firmware_bridge.pulses import PulseStatus
 from controller.records import (COL_FRAME, COL_PRESENTED, FLAG_COLUMNS, TCOL_READ, TCOL_STATE,
                                 TIME_COLUMNS, TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS, FrameRing, TrackState)
@@ -155,6 +156,7 @@ class SessionLog:
         self._pending_pd: list = []
         self._pending_outcomes: list = []  # (frame_id, PulseStatus, None, flushes waited)
         self._counters_due = 0.0
+        self._device_messages = DeviceMessageTally()
         self._last_presented_ns = -1
         self._track_state = TrackState.NONE
         self.frames_written = 0
@@ -269,10 +271,13 @@ class SessionLog:
                                     for r in src.drain_photodiode())
         if hasattr(src, "drain_missing"):
             self._pending_outcomes.extend((int(r[0]), int(r[1]), None, 0) for r in src.drain_missing())
+        if hasattr(src, "drain_events"):  # the device's own HEARTBEATs and ERRORs (its counters)
+            self._device_messages.add(src.drain_events())
         counters = getattr(src, "counters", None)
         if counters is not None and time.monotonic() >= self._counters_due:
             self._counters_due = time.monotonic() + COUNTERS_EVERY_S
             self.set_meta("device_counters", counters())
+            self.set_meta("device_messages", self._device_messages.as_dict())
         if hasattr(src, "drain_link_events"):  # connect / disconnect / timeout / reboot, at the first frame hit
             url = getattr(getattr(getattr(src, "link", None), "transport", None), "url", None)
             for kind, first_frame, host_ns, detail in src.drain_link_events():
@@ -322,3 +327,29 @@ def _frame_rows(batch: dict) -> list[tuple]:
     return [(*times[i], *flags[i], pose[i].astype("<f4").tobytes(),
              pos[i].astype("<f4").tobytes(), rot[i].astype("<f4").tobytes())
             for i in range(len(times))]
+
+
+class DeviceMessageTally:
+    """The sync device's own messages, drained so none overflows: counts by name, its latest HEARTBEAT.
+
+    ERRORs count by code (``error_late``, ``error_bad_crc``, ...); the latest
+    HEARTBEAT's fields are the device's view (pulses emitted, frames received,
+    receive errors, replies dropped) beside the host's ``device_counters``.
+    """
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+        self.heartbeat: dict | None = None
+
+    def add(self, messages) -> None:
+        """Count ``messages`` (``SyncClient.drain_events()``)."""
+        for msg in messages:
+            name = m.NAME_OF.get(type(msg), type(msg).__name__).lower()
+            if type(msg) is m.Error:
+                name = "error_" + m.ERROR_CODES.get(msg.code, str(msg.code)).lower()
+            elif type(msg) is m.Heartbeat:
+                self.heartbeat = {f: getattr(msg, f) for f in m.field_names(m.Heartbeat)}
+            self.counts[name] = self.counts.get(name, 0) + 1
+
+    def as_dict(self) -> dict:
+        return {"counts": dict(self.counts), "latest_heartbeat": self.heartbeat}

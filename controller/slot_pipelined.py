@@ -191,7 +191,7 @@ class PipelinedStepper:
         presented = loop.target.present_slot(k, patch)
         if self.on_present is not None:
             self.on_present(patch, presented)
-        status = loop.device.send_pulse(k)
+        status = loop.device.send_pulse(k, presented)
         pulse = loop.clock.now_ns()
         if run.pulse_yield_ns:  # give this CPU to the kernel's work that carries the pulse (pty/USB flush)
             loop.clock.sleep_until_ns(pulse + run.pulse_yield_ns)

@@ -102,7 +102,7 @@ class SerialStepper:
         missed = self.flips.missed(k)
         if self.on_present is not None:
             self.on_present(patch, presented)
-        status = loop.device.send_pulse(k)
+        status = loop.device.send_pulse(k, presented)
         pulse = clock.now_ns()
         if run.pulse_yield_ns:  # give this CPU to the kernel's work that carries the pulse (pty/USB flush)
             loop.clock.sleep_until_ns(pulse + run.pulse_yield_ns)

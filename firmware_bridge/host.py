@@ -89,8 +89,9 @@ class SyncClient:
         Nothing valid from the device for this long: link down (``LINK_TIMEOUT``), reconnect.
         Default three heartbeat intervals (0.3 s with the default config); 0 = never.
     max_pulse_delay_ms : float
-        With firmware >= 0.2 every pulse carries a deadline this far past its send time
-        (device clock); the device refuses it (``LATE``) rather than emit it later.
+        With firmware >= 0.2 every pulse carries a deadline this far past its frame's
+        present (less the clock mapping's uncertainty); the device refuses it
+        (``LATE``) rather than emit it later.
     """
 
     def __init__(self, url_or_transport, config: m.Config | None = None, clock=None, ping_interval_s: float = 1.0,
@@ -189,14 +190,18 @@ class SyncClient:
         return out
 
     # --- the real-time path ----------------------------------------------
-    def send_pulse(self, frame_id: int) -> PulseStatus:
+    def send_pulse(self, frame_id: int, presented_ns: int = -1) -> PulseStatus:
         """Write the PULSE of ``frame_id`` now, from this thread; never blocks, never raises on I/O.
+
+        ``presented_ns``: host ns at which the frame was presented (-1: now); the
+        device refuses the pulse (``LATE``) rather than start it more than
+        ``max_pulse_delay_ms`` after that.
 
         Returns ``SENT`` or why it was not sent (``NO_DEVICE``, ``DISCONNECTED``,
         ``WOULD_BLOCK``, ``CONTENDED``, ``QUEUE_FULL``, ``CLOSED``); a pulse not
         sent now is never sent later.
         """
-        status = self._write_pulse(frame_id)
+        status = self._write_pulse(frame_id, presented_ns)
         self._pulse_counts[status] += 1
         return status
 
@@ -267,7 +272,8 @@ class SyncClient:
         """Frames whose SENT pulse got no ACK since the last call: ``(frame_id, status)``, oldest first.
 
         ``status`` is a later :class:`PulseStatus` (``NO_ACK``, ``BUSY``, ``REJECTED``,
-        ``DISCONNECTED``, ``CLOSED``); frames whose pulse was never sent are not here
+        ``DISCONNECTED``, ``CLOSED``, ...; ``FIRED``: the edge happened, its ACK was
+        lost and its time is unknown); frames whose pulse was never sent are not here
         (``send_pulse`` returned why).
         """
         out, q = [], self.link.ledger.missing

@@ -353,11 +353,24 @@ class Link:
         self.listener.on_message(msg)
 
     def _on_ack(self, msg: m.Ack, rx_ns: int) -> None:
-        device_us = self.unwrapper.unwrap(msg.t_us)
-        pos = self.ledger.match_ack(msg.frame_id)
+        self._acked(self.ledger.match_ack(msg.frame_id), msg.t_us, rx_ns)
+
+    def _acked(self, pos: int, t_us: int, rx_ns: int) -> None:
+        """The pulse at ledger ``pos`` (-1: none open) had its leading edge at device ``t_us`` (u32)."""
+        device_us = self.unwrapper.unwrap(t_us)
         if pos >= 0:  # the record first, then the count: whoever sees the count can drain the record
             self.listener.on_ack(self.ledger.frame_at(pos), device_us, rx_ns, self.clock_sync.epoch)
             self.ledger.resolve_ack(pos)
+
+    def _on_ack_mask(self, msg: m.AckMask, rx_ns: int) -> None:
+        """An ACK that also settles the lost ACKs of the 32 frames before it (firmware 0.3)."""
+        pos = self.ledger.match_ack(msg.frame_id)
+        if pos >= 0:
+            timed = self.ledger.settle_before(pos, msg.frame_id, msg.fired_before, m.ACK_MASK_BITS)
+            if timed >= 0:  # its own ACK was lost; this one carries its edge time
+                self.counters.acks_recovered += 1
+                self._acked(timed, msg.prev_t_us, rx_ns)
+        self._acked(pos, msg.t_us, rx_ns)
 
     def _on_pong(self, msg: m.Pong, rx_ns: int) -> None:
         h0 = self.writer.ping_h0.pop(msg.token, None)
@@ -417,6 +430,7 @@ class Link:
 #: ERROR codes that refuse a pulse -> the frame's later status
 _REFUSED = {m.ErrorCode.BUSY: PulseStatus.BUSY, m.ErrorCode.BAD_ARG: PulseStatus.REJECTED,
             m.ErrorCode.LATE: PulseStatus.LATE, m.ErrorCode.NOT_CONFIGURED: PulseStatus.REBOOTED}
-_HANDLERS = {m.Info: "_on_info", m.ConfigAck: "_on_config_ack", m.Ack: "_on_ack", m.Pong: "_on_pong",
+_HANDLERS = {m.Info: "_on_info", m.ConfigAck: "_on_config_ack", m.Ack: "_on_ack", m.AckMask: "_on_ack_mask",
+             m.Pong: "_on_pong",
              m.Photodiode: "_on_photodiode", m.Heartbeat: "_on_heartbeat", m.Stopped: "_on_stopped",
              m.Error: "_on_error"}

@@ -67,6 +67,7 @@ class LinkCounters:
     photodiode_missed: int = 0
     config_mismatch: int = 0
     device_host_timeouts: int = 0
+    acks_recovered: int = 0  # lost ACKs whose edge time a later ACK_MASK carried
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)

@@ -21,6 +21,10 @@ from vpigeon.errors import DeviceError
 PROTO_VERSION = 1
 #: the first firmware version (major, minor) that knows PULSE_BY and ERROR LATE
 PULSE_BY_SINCE = (0, 2)
+#: the first firmware version (major, minor) that acknowledges with ACK_MASK instead of ACK
+ACK_MASK_SINCE = (0, 3)
+#: frame ids an ACK_MASK's ``fired_before`` covers (bit i: frame ``frame_id - 1 - i``)
+ACK_MASK_BITS = 32
 
 
 class MessageError(DeviceError):
@@ -76,6 +80,24 @@ class Ack:
     FORMAT: ClassVar[str] = "<II"
     frame_id: int
     t_us: int
+
+
+@dataclass(frozen=True)
+class AckMask:
+    """ACK of firmware 0.3: also which of the 32 frame ids before ``frame_id`` produced an edge.
+
+    Bit i of ``fired_before`` is set when the device produced the leading edge
+    of frame ``frame_id - 1 - i`` (mod 2^32); ``prev_t_us`` is the edge time of
+    the most recent of them (the lowest set bit), 0 when none is set. One good
+    ACK_MASK therefore settles every ACK lost on the cable before it.
+    """
+
+    TYPE: ClassVar[int] = 0x88
+    FORMAT: ClassVar[str] = "<IIII"
+    frame_id: int
+    t_us: int
+    prev_t_us: int
+    fired_before: int
 
 
 @dataclass(frozen=True)
@@ -161,17 +183,44 @@ class Error:
     ref_seq: int
 
 
-Message = Union[Hello, Info, Pulse, PulseBy, Ack, Ping, Pong, Photodiode, Heartbeat, Config, ConfigAck, Stop, Stopped, Error]
+Message = Union[Hello, Info, Pulse, PulseBy, Ack, AckMask, Ping, Pong, Photodiode, Heartbeat, Config, ConfigAck, Stop, Stopped, Error]
 
 #: protocol name (as in PROTOCOL.md and the vectors file) -> message class
 BY_NAME: dict[str, type] = {
-    "HELLO": Hello, "INFO": Info, "PULSE": Pulse, "PULSE_BY": PulseBy, "ACK": Ack, "PING": Ping, "PONG": Pong,
+    "HELLO": Hello, "INFO": Info, "PULSE": Pulse, "PULSE_BY": PulseBy, "ACK": Ack, "ACK_MASK": AckMask,
+    "PING": Ping, "PONG": Pong,
     "PHOTODIODE": Photodiode, "HEARTBEAT": Heartbeat, "CONFIG": Config, "CONFIG_ACK": ConfigAck,
     "STOP": Stop, "STOPPED": Stopped, "ERROR": Error,
 }
 NAME_OF: dict[type, str] = {cls: name for name, cls in BY_NAME.items()}
 BY_TYPE: dict[int, type] = {cls.TYPE: cls for cls in BY_NAME.values()}
 _STRUCTS: dict[int, struct.Struct] = {cls.TYPE: struct.Struct(cls.FORMAT) for cls in BY_NAME.values()}
+
+
+def fired_mask_after(prev_frame: int, prev_mask: int, frame: int) -> int:
+    """``AckMask.fired_before`` of ``frame`` when the previous fired frame was ``prev_frame``.
+
+    Parameters
+    ----------
+    prev_frame : int
+        u32 frame id of the previous pulse whose edge the device produced, or -1 for none since boot.
+    prev_mask : int
+        That pulse's own ``fired_before``.
+    frame : int
+        u32 frame id of the pulse whose edge just happened.
+
+    Returns
+    -------
+    int
+        u32 mask (PROTOCOL.md section 4): the history shifted by the frame-id
+        step, 0 when the step is 0, more than 32 or backwards (history restarts).
+    """
+    if prev_frame < 0:
+        return 0
+    d = (frame - prev_frame) & 0xFFFFFFFF
+    if not 1 <= d <= ACK_MASK_BITS:
+        return 0
+    return ((prev_mask << d) | (1 << (d - 1))) & 0xFFFFFFFF
 
 class ErrorCode(IntEnum):
     """ERROR.code values (PROTOCOL.md section 4; the C twin is ``enum proto_error`` in proto.h)."""

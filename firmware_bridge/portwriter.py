@@ -21,13 +21,16 @@ of mapping error (docs/reliability.md). ``PING_MODE = "with_pulse"`` keeps
 that design for the comparison in ``benchmarks/soak_clock_bias.py``.
 
 With firmware that knows it, a pulse goes out as PULSE_BY with a deadline:
-the present time mapped to device time (clock sync) plus ``max_pulse_delay_us``;
-a pulse held up anywhere on its way is then refused by the device (ERROR LATE)
+the present time mapped to device time (clock sync) plus ``max_pulse_delay_us``,
+less the mapping's uncertainty (so that the edge is never later than that
+after present in host time, not only in the device's estimate of it); a pulse
+held up anywhere on its way is then refused by the device (ERROR LATE)
 instead of being emitted late.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 
 from firmware_bridge import messages as m
@@ -45,6 +48,8 @@ PING_HANDOFF_NS = 100_000_000
 PING_WINDOW = (0.55, 0.85)
 #: "between_frames" (PINGs alone, between pulses) or "with_pulse" (the next pulse write carries it)
 PING_MODE = "between_frames"
+#: the deadline gives up at most this fraction of ``max_pulse_delay_us`` to the clock mapping's uncertainty
+DEADLINE_MARGIN_MAX = 0.5
 _DELIMITER = b"\x00"
 
 
@@ -96,8 +101,12 @@ class PortWriter:
         self.write_error = None
 
     # --- the loop thread's path ---------------------------------------------------------
-    def write_pulse(self, frame_id: int) -> PulseStatus:
-        """Write the pulse of ``frame_id`` now, from the calling thread; never waits, never raises on I/O."""
+    def write_pulse(self, frame_id: int, presented_ns: int = -1) -> PulseStatus:
+        """Write the pulse of ``frame_id`` now, from the calling thread; never waits, never raises on I/O.
+
+        ``presented_ns`` (host ns; -1: now) is when its frame was presented: the
+        PULSE_BY deadline counts from there.
+        """
         self.last_frame_asked = frame_id
         if not self.up:
             return self.down_status
@@ -111,7 +120,7 @@ class PortWriter:
             if ledger.full():
                 return PulseStatus.QUEUE_FULL
             seq, token, t_ns = self._seq, self._ping_request, self.clock.now_ns()
-            n_pulse = self._encode(seq, frame_id, t_ns)
+            n_pulse = self._encode(seq, frame_id, t_ns if presented_ns < 0 else presented_ns)
             n = self._encoder.ping_after(n_pulse, (seq + 1) & 0xFF, token) if token >= 0 else n_pulse
             slot = ledger.publish(frame_id, seq, t_ns)
             written = self._write_nowait(self._encoder.view(n))
@@ -136,12 +145,15 @@ class PortWriter:
         finally:
             lock.release()
 
-    def _encode(self, seq: int, frame_id: int, t_ns: int) -> int:
+    def _encode(self, seq: int, frame_id: int, presented_ns: int) -> int:
+        """PULSE_BY due ``max_pulse_delay_us`` after ``presented_ns``, less the clock mapping's uncertainty."""
         if self.deadlines:
-            device_us = self.clock_sync.to_device_us(t_ns)
+            device_us = self.clock_sync.to_device_us(presented_ns)
             if device_us >= 0:
                 self.counters.sent_with_deadline += 1
-                return self._encoder.pulse_by(seq, frame_id, device_us + self.max_pulse_delay_us)
+                budget_us = self.max_pulse_delay_us
+                margin_us = min(self.clock_sync.uncertainty_ns / 1000.0, budget_us * DEADLINE_MARGIN_MAX)
+                return self._encoder.pulse_by(seq, frame_id, device_us + budget_us - math.ceil(margin_us))
         return self._encoder.pulse(seq, frame_id)
 
     def _write_nowait(self, wire) -> int:

@@ -57,6 +57,11 @@ class PulseStatus(IntEnum):
     LINK_TIMEOUT = 13
     #: later: the device rebooted before the ACK (or refused it as not configured)
     REBOOTED = 14
+    #: later: its ACK was lost, but a later ACK_MASK (firmware 0.3) says the device produced its edge (time unknown)
+    FIRED = 15
+    #: later: a later ACK_MASK says the device produced no edge for it (the PULSE was lost on its way in,
+    #: or refused and the refusal lost)
+    NO_EDGE = 16
 
 
 #: codes :meth:`SyncClient.send_pulse` returns
@@ -64,7 +69,10 @@ IMMEDIATE = frozenset({PulseStatus.SENT, PulseStatus.NO_DEVICE, PulseStatus.DISC
                        PulseStatus.CONTENDED, PulseStatus.QUEUE_FULL, PulseStatus.CLOSED})
 #: codes a SENT pulse resolves to (all but ACKED come out of ``drain_missing``)
 LATER = frozenset({PulseStatus.ACKED, PulseStatus.NO_ACK, PulseStatus.BUSY, PulseStatus.REJECTED, PulseStatus.LATE,
-                   PulseStatus.LINK_TIMEOUT, PulseStatus.REBOOTED, PulseStatus.DISCONNECTED, PulseStatus.CLOSED})
+                   PulseStatus.LINK_TIMEOUT, PulseStatus.REBOOTED, PulseStatus.DISCONNECTED, PulseStatus.CLOSED,
+                   PulseStatus.FIRED, PulseStatus.NO_EDGE})
+#: later codes of a pulse whose edge the device produced
+ON_THE_WIRE = frozenset({PulseStatus.ACKED, PulseStatus.FIRED})
 
 
 class MissingPulse(NamedTuple):
@@ -186,6 +194,29 @@ class PulseLedger:
                 self._resolve(p, PulseStatus.NO_ACK)
         self._resolve(pos, PulseStatus.ACKED)
         self._advance()
+
+    def settle_before(self, pos: int, frame_id: int, fired_before: int, bits: int = 32) -> int:
+        """Settle the open pulses before ``pos`` from an ACK_MASK for (u32) ``frame_id``.
+
+        An open pulse ``i + 1`` frame ids before ``frame_id`` (``i < bits``) is
+        FIRED when bit i of ``fired_before`` is set, else NO_EDGE; those further
+        back stay open (:meth:`resolve_ack` makes them NO_ACK). The pulse named
+        by the lowest set bit (the mask's ``prev_t_us`` is its edge time) stays
+        open too: returns its position for the caller to ACK, or -1.
+        """
+        low = (fired_before & -fired_before).bit_length() - 1  # -1: no bit set
+        timed, frames = -1, self._frame
+        for p in range(self._head, pos):
+            if not self._open(p):
+                continue
+            i = (frame_id - 1 - frames[p & self._mask]) & _U32
+            if i >= bits:
+                continue
+            if i == low:
+                timed = p
+            else:
+                self._resolve(p, PulseStatus.FIRED if fired_before >> i & 1 else PulseStatus.NO_EDGE)
+        return timed
 
     def on_ack(self, frame_id: int) -> int:
         """:meth:`match_ack` then :meth:`resolve_ack`; returns the full frame id, or -1."""

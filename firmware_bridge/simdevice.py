@@ -84,7 +84,7 @@ class SimDevice:
         Host monotonic time at which the device boots.
     """
 
-    FW_VERSION = (0, 2, 0)
+    FW_VERSION = (0, 3, 0)
 
     def __init__(self, params: SimDeviceParams, boot_host_ns: int):
         self.params = params
@@ -120,6 +120,7 @@ class SimDevice:
         self._seq = 0
         self._pulses: deque[PinPulse] = deque()
         self.pulses_emitted = 0
+        self._fired = (-1, 0, 0)  # the latest pulse ACKed: u32 frame id (-1: none since boot), its mask, t_us
         self.pulses_late = 0
         self.rx_frames = 0
         self.rx_msg_errors = 0
@@ -307,7 +308,14 @@ class SimDevice:
         self._pulses.append(pulse)
         self.pin_log.append(pulse)
         self.pulses_emitted += 1
-        self._send(m.Ack(msg.frame_id, start & U32), now_ns)
+        self._send(self._ack_mask(msg.frame_id, start & U32), now_ns)
+
+    def _ack_mask(self, frame_id: int, t_us: int) -> m.AckMask:
+        """The ACK_MASK of a pulse whose edge is at ``t_us``, and the history it joins (firmware 0.3)."""
+        prev_frame, prev_mask, prev_t_us = self._fired
+        mask = m.fired_mask_after(prev_frame, prev_mask, frame_id)
+        self._fired = (frame_id, mask, t_us)
+        return m.AckMask(frame_id, t_us, prev_t_us if mask else 0, mask)
 
     def _emit_edges(self, host_ns: int) -> None:
         while self._edges and self._edges[0][0] <= host_ns:

@@ -46,6 +46,29 @@ def test_garbage_before_the_first_delimiter_resyncs_within_one_frame():
     assert c["connects"] == 1
 
 
+def test_acks_lost_on_a_noisy_cable_are_settled_by_the_next_ack_mask():
+    """Bytes corrupted both ways: every pulse whose edge the device drove ends ACKED or FIRED, no other one does."""
+    tr = SimTransport("sim://?corrupt=0.01&seed=11")
+    client = SyncClient(tr, ack_timeout_ms=2000, **LENIENT).open()
+    try:
+        run_frames(client, 300, period_s=0.002)
+        tr.p_corrupt = 0.0  # a clean tail: the last noisy frames get a good ACK_MASK after them
+        run_frames(client, 5, period_s=0.002, first=300)
+        assert wait_for(lambda: accounted(client) == 305)
+        acks = {a.frame_id: a for a in client.drain_acks()}
+        missing = client.drain_missing()
+        c = client.counters()
+    finally:
+        client.close()
+    driven = {p.start_us % (1 << 32): p.frame_id for p in tr.device.pin_log if p.frame_id >= 0}
+    fired = {p.frame_id for p in missing if p.status is PulseStatus.FIRED}
+    assert set(acks) | fired == set(driven.values()) and not set(acks) & fired
+    assert all(driven.get(a.device_us % (1 << 32)) == f for f, a in acks.items())  # recovered ACKs keep their time
+    assert c["acks_recovered"] > 0 and c["crc_errors"] + c["cobs_errors"] > 0
+    assert {p.status for p in missing} <= {PulseStatus.FIRED, PulseStatus.NO_EDGE}
+    assert any(p.status is PulseStatus.NO_EDGE for p in missing)  # PULSEs destroyed on their way in
+
+
 def test_unplug_mid_run_then_replug_resumes_with_lost_pulses_known():
     tr = SimTransport("sim://?disconnect_after=60&reconnect_ms=250")
     client = SyncClient(tr, **LENIENT).open()

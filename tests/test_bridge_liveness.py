@@ -11,12 +11,17 @@ import os
 import signal
 import threading
 import time
+from types import SimpleNamespace
 
 import pytest
 
 from firmware_bridge import messages as m
+from firmware_bridge.codec import FrameDecoder
 from firmware_bridge.host import SyncClient
+from firmware_bridge.linkevents import LinkCounters
 from firmware_bridge.linkevents import LinkEventKind as K
+from firmware_bridge.portwriter import PortWriter
+from firmware_bridge.pulses import PulseLedger
 from firmware_bridge.pulses import PulseStatus as S
 from firmware_bridge.simserve import PtyDeviceServer
 from firmware_bridge.transports.sim import SimTransport
@@ -141,6 +146,46 @@ def test_a_pulse_that_cannot_start_by_its_deadline_is_refused_not_emitted_late()
         assert wait_for(lambda: client.counters()["missing_late"] == 1)
         assert client.drain_missing() == [(1, S.LATE)]
     assert not tr.device.pin_log and tr.device.pulses_late == 1
+
+
+def test_the_deadline_counts_from_present_not_from_the_write():
+    """A pulse written 10 ms after its frame was presented is past a 4 ms deadline however fast the link."""
+    tr = SimTransport("sim://")
+    with SyncClient(tr) as client:
+        assert client.send_pulse(1, presented_ns=time.monotonic_ns() - 10_000_000) is S.SENT
+        assert wait_for(lambda: client.counters()["missing_late"] == 1)
+    assert not tr.device.pin_log and tr.device.pulses_late == 1
+
+
+class _FixedClockSync:
+    """Device µs = host ns // 1000, with a stated uncertainty."""
+
+    def __init__(self, uncertainty_ns):
+        self.uncertainty_ns = uncertainty_ns
+
+    def to_device_us(self, host_ns):
+        return host_ns // 1000
+
+
+class _Wire:
+    def __init__(self):
+        self.data = bytearray()
+
+    def write_nowait(self, data):
+        self.data += bytes(data)
+        return len(data)
+
+
+@pytest.mark.parametrize("uncertainty_ns, margin_us", [(300_000, 300), (300_001, 301), (1e9, 2000), (float("inf"), 2000)])
+def test_the_deadline_gives_the_clock_mapping_uncertainty_up_to_half_the_budget(uncertainty_ns, margin_us):
+    wire = _Wire()
+    writer = PortWriter(wire, SimpleNamespace(now_ns=lambda: 7_000_000_000), _FixedClockSync(uncertainty_ns),
+                        PulseLedger(), LinkCounters(), 10**9, max_pulse_delay_us=4000)
+    writer.up = writer.deadlines = True
+    assert writer.write_pulse(42, presented_ns=6_999_900_000) is S.SENT
+    (frame,) = FrameDecoder(synced=True).feed(bytes(wire.data))
+    msg = m.decode_payload(frame).message
+    assert msg == m.PulseBy(42, 6_999_900 + 4000 - margin_us)
 
 
 def test_busy_is_counted_as_busy_for_every_frame():

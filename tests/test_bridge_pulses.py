@@ -5,7 +5,8 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_bridge.pulses import IMMEDIATE, LATER, MissingPulse, PulseLedger, PulseStatus
+from firmware_bridge import messages as m
+from firmware_bridge.pulses import IMMEDIATE, LATER, ON_THE_WIRE, MissingPulse, PulseLedger, PulseStatus
 
 
 def test_status_codes_fit_a_uint8_column_and_have_log_names():
@@ -73,3 +74,50 @@ def test_the_ring_is_bounded_and_reports_full():
     assert [p.frame_id for p in led.missing] == [2, 3] and led.missing_overflow == 2
     _publish(led, 9, 9, 20)
     assert led.on_ack(9) == 9  # slots are reused after the wrap
+
+
+def test_an_ack_mask_settles_the_lost_acks_before_it():
+    """Frames 10-15 written; 15's ACK_MASK says 14, 12, 11 fired and 13 did not; 10 is beyond its bits."""
+    led = PulseLedger()
+    for seq, fid in enumerate((10, 11, 12, 13, 14, 15)):
+        _publish(led, fid, seq, 0)
+    pos = led.match_ack(15)
+    timed = led.settle_before(pos, 15, fired_before=0b1101, bits=4)
+    assert led.frame_at(timed) == 14  # the lowest set bit: the mask's prev_t_us is its edge, left to ACK
+    led.resolve_ack(timed)
+    led.resolve_ack(pos)
+    assert sorted(led.missing) == [(10, PulseStatus.NO_ACK), (11, PulseStatus.FIRED), (12, PulseStatus.FIRED),
+                                   (13, PulseStatus.NO_EDGE)]
+    assert led.acked == 2 and led.in_flight() == 0
+    assert ON_THE_WIRE == {PulseStatus.ACKED, PulseStatus.FIRED} and ON_THE_WIRE <= LATER
+
+
+def test_an_ack_mask_with_no_bit_set_says_no_earlier_pulse_fired():
+    led = PulseLedger()
+    for seq, fid in enumerate((1, 2, 3)):
+        _publish(led, fid, seq, 0)
+    pos = led.match_ack(3)
+    assert led.settle_before(pos, 3, fired_before=0) == -1
+    led.resolve_ack(pos)
+    assert list(led.missing) == [(1, PulseStatus.NO_EDGE), (2, PulseStatus.NO_EDGE)]
+
+
+@settings(deadline=None)
+@given(st.lists(st.integers(1, 40), min_size=1, max_size=60), st.integers(0, 2**32 - 1))
+def test_fired_mask_bits_name_exactly_the_fired_frames_among_the_32_before(steps, start):
+    """Fire frames with random gaps (ids wrap at 2^32): each mask's bit i is 'frame f-1-i fired'."""
+    frame, fired, prev, mask = start, [], -1, 0
+    for step in steps:
+        frame = (frame + step) & 0xFFFFFFFF
+        mask = m.fired_mask_after(prev, mask, frame)
+        want = sum(1 << i for i in range(m.ACK_MASK_BITS) if (frame - 1 - i) & 0xFFFFFFFF in fired[-32:])
+        assert mask == want
+        fired.append(frame)
+        prev = frame
+
+
+def test_fired_mask_restarts_when_frame_ids_go_back_or_repeat():
+    assert m.fired_mask_after(-1, 0, 5) == 0
+    assert m.fired_mask_after(5, 0, 6) == 1 and m.fired_mask_after(6, 1, 7) == 3
+    assert m.fired_mask_after(7, 3, 7) == 0 and m.fired_mask_after(7, 3, 2) == 0
+    assert m.fired_mask_after(7, 3, 7 + 32) == 1 << 31 and m.fired_mask_after(7, 3, 7 + 33) == 0

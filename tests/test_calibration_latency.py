@@ -192,7 +192,7 @@ class _RecordingDevice:
     def __init__(self):
         self.sent = []
 
-    def send_pulse(self, frame_id):
+    def send_pulse(self, frame_id, presented_ns=-1):
         self.sent.append(frame_id)
 
     def drain_acks(self):

@@ -150,9 +150,9 @@ def test_pulse_width_in_cycles_and_ack_times_match_edges(device):
     widths = [10, 100, 1000, 0, 5000, 20000, 45000]  # 0 = the configured 1000 us
     for i, w in enumerate(widths):
         device.send(m.Pulse(i, w))
-        device.wait_for(m.Ack, count=i + 1)
+        device.wait_for(m.AckMask, count=i + 1)
         device.wait_edges(2 * (i + 1))  # this pulse is over before the next is sent
-    acks = device.of(m.Ack)
+    acks = device.of(m.AckMask)
     assert [a.frame_id for a in acks] == list(range(len(widths)))
     edges = device.wait_edges(2 * len(widths))
     rises = [c for c, level in edges if level == 1]
@@ -171,9 +171,9 @@ def test_queued_pulses_start_10us_after_the_previous(device):
     _configure(device, pulse_width_us=5000)  # longer than a PULSE takes on the wire: they queue
     for i in range(6):
         device.send(m.Pulse(100 + i, 0))
-    device.wait_for(m.Ack, count=5)
+    device.wait_for(m.AckMask, count=5)
     device.wait_for(m.Error)
-    acks, errors = device.of(m.Ack), device.of(m.Error)
+    acks, errors = device.of(m.AckMask), device.of(m.Error)
     assert len(acks) == 5 and errors and errors[0].code == m.ErrorCode.BUSY
     assert [b.t_us - a.t_us for a, b in zip(acks, acks[1:])] == [5010] * 4
     rises = [c for c, level in device.wait_edges(10) if level == 1]
@@ -186,10 +186,10 @@ def test_photodiode_input_capture_and_stop(device):
     _configure(device, pulse_width_us=1000)
     for i in range(4):
         device.send(m.Pulse(i, 0))
-        device.wait_for(m.Ack, count=i + 1)
+        device.wait_for(m.AckMask, count=i + 1)
         device.wait_edges(2 * (i + 1))
     pds = device.wait_for(m.Photodiode, count=4)
-    acks = device.of(m.Ack)
+    acks = device.of(m.AckMask)
     assert [p.edge for p in pds[:4]] == [1, 0, 1, 0]  # the simulated patch toggles per frame
     assert [p.count for p in pds[:4]] == [1, 2, 3, 4]
     assert [p.t_us - a.t_us for p, a in zip(pds, acks)] == pytest.approx([6000] * 4, abs=1)
@@ -200,11 +200,11 @@ def test_photodiode_input_capture_and_stop(device):
         burst += m.encode(m.Ping(token), (device.seq + 1 + token) & 0xFF)
     device.seq = (device.seq + 6) & 0xFF
     device.send(m.Stop(), raw_prefix=burst)
-    device.wait_for(m.Ack, count=5)
+    device.wait_for(m.AckMask, count=5)
     stopped = device.wait_for(m.Stopped)
     rise, fall = [c for c, _ in device.wait_edges(10)][-2:]
     assert (fall - rise) < 45000 * CYCLES_PER_US  # cut short, not the full 50 ms
-    lead_us = device.of(m.Ack)[-1].t_us
+    lead_us = device.of(m.AckMask)[-1].t_us
     assert 0 <= stopped[0].t_us - lead_us < 5000
     assert device.edges()[-1][1] == 0
 
@@ -303,7 +303,7 @@ def test_barcode_encodes_the_pulse_count(device):
     _configure(device, pulse_width_us=500, barcode_interval_s=1, barcode_bit_ms=2)
     for i in range(5):  # 5 = 0b101
         device.send(m.Pulse(i, 0))
-        device.wait_for(m.Ack, count=i + 1)
+        device.wait_for(m.AckMask, count=i + 1)
     edges = device.wait_edges(10 + 6)[10:]  # after the 5 pulses: the barcode, 1 s after CONFIG
     bit = 2000 * CYCLES_PER_US
     t0 = edges[0][0]

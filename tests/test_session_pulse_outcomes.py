@@ -31,8 +31,12 @@ def test_lossy_link_every_pulse_has_a_final_status_in_its_row(tmp_path, rig_bund
     assert np.array_equal(acked, f["device_pulse_us"] >= 0)  # ACKED exactly where the ACK joined
     lost = shown & ~acked
     assert lost.any(), "the lossy link lost nothing: raise drop="
-    counters = read_meta(session)["device_counters"]
+    meta = read_meta(session)
+    counters = meta["device_counters"]
     assert counters["acked"] == int(acked.sum())
+    assert counters["overflow_events"] == 0  # the log drains the device's own messages
+    device = meta["device_messages"]
+    assert device["counts"]["heartbeat"] >= 1 and device["latest_heartbeat"]["status"] & 0x01  # configured
     s = summarize(session)
     assert s["sync"]["pulse_status"].get("acked") == int(acked.sum())
     assert sum(s["sync"]["pulse_status"].values()) == int(shown.sum())

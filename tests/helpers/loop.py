@@ -81,7 +81,7 @@ class RecordingDevice:
         self.count = 0
         self.closed = False
 
-    def send_pulse(self, frame_id):
+    def send_pulse(self, frame_id, presented_ns=-1):
         self.pulses[self.count] = frame_id
         self.count += 1
 

@@ -32,7 +32,7 @@ uint8_t hal_out_free(void);
  * after the previously pushed edge, if that one has not happened yet. Returns
  * the time the edge is scheduled at: t_us, or, if the output was idle and
  * t_us was already too close to pass to the timer, the earliest time the
- * board could still make (so ACK times always name real edges). */
+ * board could still make (so ACK_MASK times always name real edges). */
 uint32_t hal_out_push(uint32_t t_us, uint8_t active);
 
 /* Edges produced since boot (wraps at 2^32). */

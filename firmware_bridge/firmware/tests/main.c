@@ -21,5 +21,6 @@ int main(int argc, char **argv)
     test_codec();
     test_core();
     test_output();
+    test_ack_mask();
     return check_summary();
 }

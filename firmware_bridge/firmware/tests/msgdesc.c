@@ -27,6 +27,8 @@ static const msg_desc_t DESCS[] = {
       {"barcode_bit_ms", 1}, {"heartbeat_ms", 2}, {"host_timeout_ms", 2}}},
     {"STOP", MSG_STOP, 0, {{0, 0}}},
     {"STOPPED", MSG_STOPPED, 1, {{"t_us", 4}}},
+    {"ACK_MASK", MSG_ACK_MASK, 4,
+     {{"frame_id", 4}, {"t_us", 4}, {"prev_t_us", 4}, {"fired_before", 4}}},
     {"ERROR", MSG_ERROR, 3, {{"code", 1}, {"ref_type", 1}, {"ref_seq", 1}}},
 };
 

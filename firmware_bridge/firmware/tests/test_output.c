@@ -1,5 +1,5 @@
 /* test_output.c - the sync output on the simulated board: PULSE timing and
- * ACK times against the pin edges, default width, range checks, the queue
+ * ACK_MASK times against the pin edges, default width, range checks, the queue
  * (4 behind the active one, 10 us gaps, BUSY), polarity, barcodes, the
  * simulated display's photodiode events, and the 32-bit clock wrap. */
 #include <string.h>
@@ -11,42 +11,14 @@
 #include "check.h"
 #include "tests.h"
 
-static void send_pulse(testdev_t *td, uint32_t frame_id, uint16_t width)
-{
-    uint8_t body[BODY_PULSE];
-    le_put_u32(body, frame_id);
-    le_put_u16(body + 4, width);
-    td_send(td, MSG_PULSE, body, BODY_PULSE);
-}
-
-static void send_pulse_by(testdev_t *td, uint32_t frame_id, uint32_t deadline_us)
-{
-    uint8_t body[BODY_PULSE_BY];
-    le_put_u32(body, frame_id);
-    le_put_u32(body + 4, deadline_us);
-    td_send(td, MSG_PULSE_BY, body, BODY_PULSE_BY);
-}
-
-static void send_config(testdev_t *td, uint16_t width, uint8_t pol, uint8_t bc_s, uint8_t bc_ms)
-{
-    uint8_t b[BODY_CONFIG];
-    le_put_u16(b, width);
-    b[2] = pol;
-    b[3] = bc_s;
-    b[4] = bc_ms;
-    le_put_u16(b + 5, 0);
-    le_put_u16(b + 7, 0);
-    td_send(td, MSG_CONFIG, b, BODY_CONFIG);
-}
-
 static void test_pulse_timing(uint32_t boot_us)
 {
     testdev_t td;
     td_start(&td, boot_us, -1);
-    send_pulse(&td, 77, 1000);
+    td_pulse(&td, 77, 1000);
     td_run(&td, 3000, 7);
     int at = 0;
-    const reply_t *ack = td_find(&td, MSG_ACK, &at);
+    const reply_t *ack = td_find(&td, MSG_ACK_MASK, &at);
     CHECK(ack != 0);
     uint32_t t[8];
     uint8_t l[8];
@@ -54,12 +26,16 @@ static void test_pulse_timing(uint32_t boot_us)
     CHECK_EQ(n, 2);
     if (ack && n == 2) {
         CHECK_EQ(le_get_u32(ack->body), 77u);
-        CHECK_EQ(le_get_u32(ack->body + 4), t[0]);  /* ACK time = leading edge */
+        CHECK_EQ(ack->body_len, BODY_ACK_MASK);
+        CHECK_EQ(le_get_u32(ack->body + 4), t[0]);  /* ACK_MASK time = leading edge */
+        CHECK_EQ(le_get_u32(ack->body + 8), 0u);    /* prev_t_us: nothing fired before */
+        CHECK_EQ(le_get_u32(ack->body + 12), 0u);   /* fired_before */
         CHECK_EQ(t[0] - boot_us, 20u);              /* lead after the PULSE is handled */
         CHECK_EQ(t[1] - t[0], 1000u);               /* width */
         CHECK(l[0] == 1 && l[1] == 0);
     }
     CHECK_EQ(td.fw.n.pulses, 1u);
+    CHECK_EQ(td_count(&td, MSG_ACK), 0); /* firmware 0.3 sends ACK_MASK only */
     td_stop(&td);
 }
 
@@ -67,17 +43,17 @@ static void test_default_width_and_range(void)
 {
     testdev_t td;
     td_start(&td, 0u, -1);
-    send_pulse(&td, 1, 0); /* configured width, default 1000 us */
+    td_pulse(&td, 1, 0); /* configured width, default 1000 us */
     td_run(&td, 5000, 50);
-    send_pulse(&td, 2, 9);
+    td_pulse(&td, 2, 9);
     td_run(&td, 200000, 1000);
-    send_pulse(&td, 3, 60001);
+    td_pulse(&td, 3, 60001);
     td_run(&td, 200000, 1000);
     uint32_t t[8];
     uint8_t l[8];
     CHECK_EQ(td_edges(&td, t, l, 8), 2);
     CHECK_EQ(t[1] - t[0], 1000u);
-    CHECK_EQ(td_count(&td, MSG_ACK), 1);
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 1);
     int at = 0;
     const reply_t *e1 = td_find(&td, MSG_ERROR, &at);
     const reply_t *e2 = td_find(&td, MSG_ERROR, &at);
@@ -91,9 +67,9 @@ static void test_queue_and_busy(void)
     testdev_t td;
     td_start(&td, 0u, -1);
     for (uint32_t i = 0; i < 6; i++)
-        send_pulse(&td, 100 + i, 500);
+        td_pulse(&td, 100 + i, 500);
     td_run(&td, 10000, 13);
-    CHECK_EQ(td_count(&td, MSG_ACK), 5); /* one active + four queued */
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 5); /* one active + four queued */
     int at = 0;
     const reply_t *e = td_find(&td, MSG_ERROR, &at);
     CHECK(e && e->body[0] == ERR_BUSY && e->body[1] == MSG_PULSE && e->body[2] == 5);
@@ -102,7 +78,7 @@ static void test_queue_and_busy(void)
     CHECK_EQ(td_edges(&td, t, l, 16), 10);
     at = 0;
     for (int i = 0; i < 5; i++) {
-        const reply_t *a = td_find(&td, MSG_ACK, &at);
+        const reply_t *a = td_find(&td, MSG_ACK_MASK, &at);
         CHECK(a && le_get_u32(a->body + 4) == t[2 * i]);
         CHECK_EQ(t[2 * i + 1] - t[2 * i], 500u);
         if (i)
@@ -117,10 +93,10 @@ static void test_polarity(void)
     testdev_t td;
     td_start(&td, 0u, -1);
     CHECK_EQ(sim_pin_level(), 0u);
-    send_config(&td, 200, 1, 0, 10);
+    td_config(&td, 200, 1, 0, 10);
     td_run(&td, 100, 10);
     CHECK_EQ(sim_pin_level(), 1u); /* active low: idle high */
-    send_pulse(&td, 5, 0);
+    td_pulse(&td, 5, 0);
     td_run(&td, 50, 5);
     CHECK_EQ(sim_pin_level(), 0u);
     td_run(&td, 300, 5);
@@ -137,14 +113,14 @@ static void test_barcode(void)
 {
     testdev_t td;
     td_start(&td, 0u, -1);
-    send_config(&td, 100, 0, 1, 1); /* barcode every 1 s, 1 ms bits */
+    td_config(&td, 100, 0, 1, 1); /* barcode every 1 s, 1 ms bits */
     td_run(&td, 1000, 100);
     for (uint32_t i = 0; i < 5; i++) {
-        send_pulse(&td, i, 0);
+        td_pulse(&td, i, 0);
         td_run(&td, 8000, 100);
     }
     td_run(&td, 961000, 100); /* the barcode starts at 1 s; a pulse during it queues */
-    send_pulse(&td, 99, 0);
+    td_pulse(&td, 99, 0);
     td_run(&td, 100000, 100);
     uint32_t t[64];
     uint8_t l[64];
@@ -160,7 +136,7 @@ static void test_barcode(void)
         CHECK_EQ(t[15] - t0, 6000u);
         CHECK(t[16] - t0 >= 35000u); /* queued pulse waits for the full 35-bit train */
     }
-    CHECK_EQ(td_count(&td, MSG_ACK), 6);
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 6);
     uint8_t start[BARCODE_MAX_RUNS], len[BARCODE_MAX_RUNS];
     CHECK_EQ(barcode_runs(0xAAAAAAAAu, start, len), 17u);
     CHECK_EQ(barcode_runs(0xFFFFFFFFu, start, len), 2u);
@@ -173,7 +149,7 @@ static void test_photodiode(void)
     testdev_t td;
     td_start(&td, 0u, 8000);
     for (uint32_t i = 0; i < 3; i++) {
-        send_pulse(&td, i, 1000);
+        td_pulse(&td, i, 1000);
         td_run(&td, 8333, 100);
     }
     td_run(&td, 20000, 100);
@@ -200,22 +176,22 @@ static void test_pulse_by_deadline(void)
 {
     testdev_t td;
     td_start(&td, 0xFFFFFF00u, -1); /* deadlines across the 32-bit wrap */
-    send_pulse_by(&td, 1, td_clock_us + 5000u);
+    td_pulse_by(&td, 1, td_clock_us + 5000u);
     td_run(&td, 2000, 10);
     int at = 0;
     const reply_t *e = td_find(&td, MSG_ERROR, &at);
     CHECK(e && e->body[0] == ERR_NOT_CONFIGURED && e->body[1] == MSG_PULSE_BY && e->body[2] == 0);
-    send_config(&td, 400, 0, 0, 10);
+    td_config(&td, 400, 0, 0, 10);
     td_run(&td, 100, 10);
-    send_pulse_by(&td, 2, td_clock_us + 5000u); /* on time */
+    td_pulse_by(&td, 2, td_clock_us + 5000u); /* on time */
     td_run(&td, 2000, 10);
-    send_pulse_by(&td, 3, td_clock_us - 1u);    /* already past */
-    send_pulse_by(&td, 4, td_clock_us + 10u);   /* cannot start within 10 us (20 us lead) */
+    td_pulse_by(&td, 3, td_clock_us - 1u);    /* already past */
+    td_pulse_by(&td, 4, td_clock_us + 10u);   /* cannot start within 10 us (20 us lead) */
     td_run(&td, 2000, 10);
     at = 0;
-    const reply_t *ack = td_find(&td, MSG_ACK, &at);
+    const reply_t *ack = td_find(&td, MSG_ACK_MASK, &at);
     CHECK(ack && le_get_u32(ack->body) == 2u);
-    CHECK_EQ(td_count(&td, MSG_ACK), 1);
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 1);
     uint32_t t[8];
     uint8_t l[8];
     CHECK_EQ(td_edges(&td, t, l, 8), 2);
@@ -238,34 +214,35 @@ static void test_busy_refusals_are_not_rate_limited(void)
     testdev_t td;
     td_start(&td, 0u, -1);
     for (uint32_t i = 0; i < 8; i++)
-        send_pulse(&td, 200 + i, 5000);
+        td_pulse(&td, 200 + i, 5000);
     td_run(&td, 1000, 10);
-    CHECK_EQ(td_count(&td, MSG_ACK), 1); /* the active pulse's edge happened; four are queued */
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 1); /* the active pulse's edge happened; four are queued */
     CHECK_EQ(td_count(&td, MSG_ERROR), 3); /* frames 205, 206, 207: each its own BUSY */
     CHECK_EQ(td.fw.n.errors_suppressed, 0u);
     td_run(&td, 30000, 10);
-    CHECK_EQ(td_count(&td, MSG_ACK), 5); /* each ACK once its leading edge happened */
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 5); /* each ACK_MASK once its leading edge happened */
     td_stop(&td);
 }
 
-/* The ACK follows its leading edge (firmware 0.2.1): none before the edge,
- * and none for a pulse the safe state cancels first (STOP here; a host
- * timeout or a reset likewise), so every ACK names an edge that happened. */
+/* The ACK_MASK (the ACK before 0.3) follows its leading edge (firmware
+ * 0.2.1): none before the edge, and none for a pulse the safe state cancels
+ * first (STOP here; a host timeout or a reset likewise), so every ACK_MASK
+ * names an edge that happened. */
 static void test_ack_follows_its_edge(void)
 {
     testdev_t td;
     td_start(&td, 0u, -1);
-    send_pulse(&td, 1, 500);
-    send_pulse(&td, 2, 500); /* queued: 10 us after the first ends */
+    td_pulse(&td, 1, 500);
+    td_pulse(&td, 2, 500); /* queued: 10 us after the first ends */
     td_run(&td, 10, 1);      /* the first edge is 20 us after the PULSE */
-    CHECK_EQ(td_count(&td, MSG_ACK), 0);
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 0);
     td_run(&td, 20, 1);
-    CHECK_EQ(td_count(&td, MSG_ACK), 1);
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 1);
     td_send(&td, MSG_STOP, 0, 0); /* before the second pulse's leading edge */
     td_run(&td, 2000, 10);
-    CHECK_EQ(td_count(&td, MSG_ACK), 1);
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 1);
     int at = 0;
-    const reply_t *ack = td_find(&td, MSG_ACK, &at);
+    const reply_t *ack = td_find(&td, MSG_ACK_MASK, &at);
     uint32_t t[8];
     uint8_t l[8];
     CHECK_EQ(td_edges(&td, t, l, 8), 2); /* the first's leading edge, the STOP's fall */

@@ -4,6 +4,7 @@
 #include <string.h>
 
 #include "../src/core/framer.h"
+#include "../src/core/le.h"
 #include "../src/core/proto.h"
 #include "../src/sim/hal_sim.h"
 #include "check.h"
@@ -56,6 +57,34 @@ void td_send(testdev_t *td, uint8_t type, const uint8_t *body, uint8_t n)
         memcpy(payload + 2, body, n);
     uint8_t len = proto_frame(payload, (uint8_t)(n + 2u), wire);
     td_send_raw(td, wire, len);
+}
+
+void td_pulse(testdev_t *td, uint32_t frame_id, uint16_t width_us)
+{
+    uint8_t body[BODY_PULSE];
+    le_put_u32(body, frame_id);
+    le_put_u16(body + 4, width_us);
+    td_send(td, MSG_PULSE, body, BODY_PULSE);
+}
+
+void td_pulse_by(testdev_t *td, uint32_t frame_id, uint32_t deadline_us)
+{
+    uint8_t body[BODY_PULSE_BY];
+    le_put_u32(body, frame_id);
+    le_put_u32(body + 4, deadline_us);
+    td_send(td, MSG_PULSE_BY, body, BODY_PULSE_BY);
+}
+
+void td_config(testdev_t *td, uint16_t width_us, uint8_t pol, uint8_t bc_s, uint8_t bc_ms)
+{
+    uint8_t b[BODY_CONFIG];
+    le_put_u16(b, width_us);
+    b[2] = pol;
+    b[3] = bc_s;
+    b[4] = bc_ms;
+    le_put_u16(b + 5, 0);
+    le_put_u16(b + 7, 0);
+    td_send(td, MSG_CONFIG, b, BODY_CONFIG);
 }
 
 static void td_collect(testdev_t *td)

@@ -11,6 +11,7 @@ int test_vectors(const char *path);
 void test_codec(void);
 void test_core(void);
 void test_output(void);
+void test_ack_mask(void);
 
 /* A device on the simulated board with a hand-set clock. */
 typedef struct reply {
@@ -37,6 +38,10 @@ void td_stop(testdev_t *td);
 /* Send a host message (type, body) as wire bytes at the current time. */
 void td_send(testdev_t *td, uint8_t type, const uint8_t *body, uint8_t n);
 void td_send_raw(testdev_t *td, const uint8_t *bytes, uint16_t n);
+/* PULSE, PULSE_BY, and CONFIG (heartbeat and host timeout 0 = off). */
+void td_pulse(testdev_t *td, uint32_t frame_id, uint16_t width_us);
+void td_pulse_by(testdev_t *td, uint32_t frame_id, uint32_t deadline_us);
+void td_config(testdev_t *td, uint16_t width_us, uint8_t pol, uint8_t bc_s, uint8_t bc_ms);
 /* Advance the clock by dt_us in steps of at most step_us, polling the device
  * and collecting its replies. */
 void td_run(testdev_t *td, uint32_t dt_us, uint32_t step_us);

@@ -11,7 +11,7 @@ void fw_init(fw_t *fw)
 {
     uint8_t *p = (uint8_t *)fw;
     for (uint16_t i = 0; i < sizeof *fw; i++)
-        p[i] = 0;
+        p[i] = 0; /* also the ACK_MASK history: hist_valid 0, nothing fired since boot */
     fw->cfg = FW_DEFAULTS;
     framer_init(&fw->rx);
     uint32_t now = hal_now_us();
@@ -84,10 +84,10 @@ static void fw_on_hello(fw_t *fw)
     fw_send(fw, MSG_INFO, BODY_INFO);
 }
 
-/* PULSE and PULSE_BY: schedule the frame pulse (its ACK follows its leading
- * edge, fw_output.c), or refuse it (ERROR, one per pulse). PULSE_BY carries a
- * deadline in this device's clock, which the host knows only after a CONFIG
- * since boot. */
+/* PULSE and PULSE_BY: schedule the frame pulse (its ACK_MASK follows its
+ * leading edge, fw_output.c), or refuse it (ERROR, one per pulse). PULSE_BY
+ * carries a deadline in this device's clock, which the host knows only after
+ * a CONFIG since boot. */
 static void fw_pulse(fw_t *fw, uint8_t type, uint8_t seq, uint32_t frame_id, uint32_t width,
                      const uint32_t *deadline_us)
 {

@@ -11,15 +11,17 @@
 #include "framer.h"
 #include "proto.h"
 
+/* 0.2: PULSE_BY, ERROR LATE, PULSE refusals not rate limited.
+ * 0.2.1: ACK sent once the leading edge happened, not when scheduled. */
 #define FW_VERSION_MAJOR 0u
-#define FW_VERSION_MINOR 2u /* 0.2: PULSE_BY, ERROR LATE, PULSE refusals not rate limited */
-#define FW_VERSION_PATCH 1u /* 0.2.1: ACK sent once the leading edge happened, not when scheduled */
+#define FW_VERSION_MINOR 3u /* 0.3: ACK_MASK replaces ACK: each acknowledgement records which of the 32 previous frame ids produced an edge */
+#define FW_VERSION_PATCH 0u
 
 #define FW_PULSE_MIN_US 10u
 #define FW_PULSE_MAX_US 60000u
 #define FW_PULSE_GAP_US 10u      /* queued pulse starts this long after the previous ends */
 #define FW_PULSE_QUEUE 4u        /* pulses waiting behind the active one */
-#define FW_ACK_RING (FW_PULSE_QUEUE + 1u) /* scheduled pulses whose leading edge (and ACK) is to come */
+#define FW_ACK_RING (FW_PULSE_QUEUE + 1u) /* scheduled pulses whose leading edge (and ACK_MASK) is to come */
 #define FW_ERROR_SPACING_US 100000u /* at most 10 ERROR replies per second */
 #define FW_RX_BYTES_PER_POLL 96u
 
@@ -65,6 +67,12 @@ typedef struct fw {
     uint32_t ack_frame[FW_ACK_RING]; /* frame ids of the pulses scheduled, oldest at ack_head */
     uint32_t ack_t_us[FW_ACK_RING];  /* their leading edges' device times */
     uint8_t ack_head, ack_count;
+    /* Fired-frame history for ACK_MASK (since boot: fw_init clears it; STOP,
+     * host timeout and the safe state keep it). */
+    uint8_t hist_valid;      /* 0 until the first leading edge since boot */
+    uint32_t hist_frame;     /* frame id of the latest leading edge */
+    uint32_t hist_mask;      /* its ACK_MASK.fired_before */
+    uint32_t hist_t_us;      /* its leading edge's device time */
     uint8_t payload[PROTO_PAYLOAD_MAX];
     uint8_t wire[PROTO_WIRE_MAX];
 } fw_t;

@@ -39,11 +39,17 @@ void fw_send_refusal(fw_t *fw, uint8_t code, uint8_t ref_type, uint8_t ref_seq);
 /* fw_output.c */
 void fw_out_account(fw_t *fw);
 void fw_out_safe(fw_t *fw);
+/* ACK_MASK.fired_before of a leading edge of frame, given the history of the
+ * previous one (prev_valid 0: none since boot): bit i set iff frame
+ * (frame - 1 - i) mod 2^32 produced an edge. The history restarts (0) when
+ * frame ids repeat (d = 0), jump more than 32 ahead, or go back. */
+uint32_t fw_fired_mask(uint32_t prev_frame, uint32_t prev_mask, uint8_t prev_valid, uint32_t frame);
 /* Schedule the pulse of frame_id; returns 0, or an ERR_ code (nothing scheduled).
  * With deadline_us non-null the leading edge must start by *deadline_us
- * (device time), else ERR_LATE. Its ACK is sent when the leading edge has
- * happened (fw_out_account), so a reset, STOP or host timeout in between
- * cancels the pulse and its ACK together. */
+ * (device time), else ERR_LATE. Its ACK_MASK is sent when the leading edge
+ * has happened (fw_out_account), so a reset, STOP or host timeout in between
+ * cancels the pulse and its ACK_MASK together (and it never enters the
+ * fired-frame history). */
 uint8_t fw_out_pulse(fw_t *fw, uint32_t frame_id, uint32_t width_us, const uint32_t *deadline_us);
 void fw_out_barcode_poll(fw_t *fw);
 

@@ -1,7 +1,8 @@
 /* fw_output.c - sync output scheduling: frame pulses (queue depth 4 behind
  * the active one, 10 us gap), barcodes between pulses, the safe state, and
  * accounting of the edges the board has produced (PROTOCOL.md sections 1, 4, 5).
- * A frame pulse's ACK goes out when the board has produced its leading edge. */
+ * A frame pulse's ACK_MASK goes out when the board has produced its leading
+ * edge; it carries the fired-frame history of the 32 frame ids before it. */
 #include "barcode.h"
 #include "fw_internal.h"
 #include "le.h"
@@ -16,17 +17,44 @@ static uint32_t fw_out_push(fw_t *fw, uint32_t t_us, uint8_t active, uint8_t kin
     return t_us;
 }
 
-/* The leading edge of the oldest scheduled pulse happened: ACK it. */
+uint32_t fw_fired_mask(uint32_t prev_frame, uint32_t prev_mask, uint8_t prev_valid, uint32_t frame)
+{
+    uint32_t d = frame - prev_frame;
+    if (!prev_valid || d == 0u || d > 32u)
+        return 0; /* first edge since boot, a repeat, a jump, or ids went back */
+    if (d == 32u)
+        return UINT32_C(1) << 31; /* the whole previous mask is shifted out */
+    return (prev_mask << d) | (UINT32_C(1) << (d - 1u));
+}
+
+/* Frame `frame`'s leading edge happened at t_us: send its ACK_MASK (the
+ * fired-frame history before it), then record it. The history advances
+ * even if the reply is dropped (tx full): a later ACK_MASK still reports it. */
+static void fw_out_ack_mask(fw_t *fw, uint32_t frame, uint32_t t_us)
+{
+    uint32_t mask = fw_fired_mask(fw->hist_frame, fw->hist_mask, fw->hist_valid, frame);
+    uint8_t *b = fw_body(fw);
+    le_put_u32(b, frame);
+    le_put_u32(b + 4, t_us);
+    le_put_u32(b + 8, mask ? fw->hist_t_us : 0u); /* bit d-1 = the previous edge */
+    le_put_u32(b + 12, mask);
+    fw->hist_frame = frame;
+    fw->hist_mask = mask;
+    fw->hist_t_us = t_us;
+    fw->hist_valid = 1;
+    fw_send(fw, MSG_ACK_MASK, BODY_ACK_MASK);
+}
+
+/* The leading edge of the oldest scheduled pulse happened: acknowledge it. */
 static void fw_out_ack(fw_t *fw)
 {
     if (!fw->ack_count)
         return;
-    uint8_t *b = fw_body(fw);
-    le_put_u32(b, fw->ack_frame[fw->ack_head]);
-    le_put_u32(b + 4, fw->ack_t_us[fw->ack_head]);
+    uint32_t frame = fw->ack_frame[fw->ack_head];
+    uint32_t t_us = fw->ack_t_us[fw->ack_head];
     fw->ack_head = (uint8_t)((fw->ack_head + 1u) % FW_ACK_RING);
     fw->ack_count--;
-    fw_send(fw, MSG_ACK, BODY_ACK);
+    fw_out_ack_mask(fw, frame, t_us);
 }
 
 static void fw_out_count(fw_t *fw, uint32_t done)
@@ -54,7 +82,7 @@ void fw_out_safe(fw_t *fw)
 {
     uint32_t done = hal_out_safe(fw->cfg.polarity);
     fw_out_count(fw, done);
-    fw->ack_count = 0; /* pulses whose leading edge did not happen: no edge, no ACK */
+    fw->ack_count = 0; /* pulses whose leading edge did not happen: no edge, no ACK_MASK, no history */
     fw->out_pushed = done;
     fw->frames_outstanding = 0;
     fw->barcode_active = 0;

@@ -21,6 +21,7 @@ int8_t proto_body_len(uint8_t type)
     case MSG_HEARTBEAT: return BODY_HEARTBEAT;
     case MSG_CONFIG_ACK: return BODY_CONFIG;
     case MSG_STOPPED: return BODY_STOPPED;
+    case MSG_ACK_MASK: return BODY_ACK_MASK;
     case MSG_ERROR: return BODY_ERROR;
     default: return -1;
     }

@@ -30,6 +30,7 @@ enum proto_type {
     MSG_HEARTBEAT = 0x85,
     MSG_CONFIG_ACK = 0x86,
     MSG_STOPPED = 0x87,
+    MSG_ACK_MASK = 0x88, /* firmware >= 0.3: replaces ACK */
     MSG_ERROR = 0xEE
 };
 
@@ -37,7 +38,8 @@ enum proto_type {
 #define BODY_HELLO 0u
 #define BODY_INFO 16u
 #define BODY_PULSE 6u
-#define BODY_ACK 8u
+#define BODY_ACK 8u /* firmware < 0.3 */
+#define BODY_ACK_MASK 16u
 #define BODY_PING 4u
 #define BODY_PONG 12u
 #define BODY_PHOTODIODE 9u

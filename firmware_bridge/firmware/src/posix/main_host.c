@@ -7,9 +7,9 @@
  * restarted unless --monotonic-clock, configuration and queues lost, output
  * idle), like a board whose USB bridge stays enumerated across an MCU reset.
  * What the board did before the press stands: the main loop first catches up
- * with the edges due by then (and sends their ACKs), as a board's main loop,
+ * with the edges due by then (and sends their ACK_MASKs), as a board's main loop,
  * which never sleeps past an edge, would have; pulses still to come are lost
- * with their ACKs. SIGTERM (power off) ends the same way.
+ * with their ACK_MASKs. SIGTERM (power off) ends the same way.
  *
  * Options:
  *   --photodiode-latency-us N  simulated display: photodiode edge N us after
@@ -21,7 +21,7 @@
  *                              to cross the 32-bit wrap after ~16 min)
  *   --monotonic-clock          device clock = CLOCK_MONOTONIC in us (low 32 bits)
  *                              plus the offset, instead of time since start: its
- *                              ACK and edge times then read as host monotonic time
+ *                              ACK_MASK and edge times then read as host monotonic time
  *                              (benchmarks/bridge_pty.py measures pulse -> edge so)
  *   --seed N                   jitter seed
  */
@@ -146,7 +146,7 @@ static void pump_tx(int fd)
 }
 
 /* Until the next scheduled edge or photodiode event (at most 5 ms), to the
- * microsecond, so that an edge's ACK leaves when the edge happens. */
+ * microsecond, so that an edge's ACK_MASK leaves when the edge happens. */
 static struct timespec poll_timeout(void)
 {
     uint32_t t;
@@ -160,7 +160,7 @@ static struct timespec poll_timeout(void)
 }
 
 /* The main loop's pass at the instant of a reset or power-off: edges due by
- * now are accounted (ACKed) and the replies written, before the state goes. */
+ * now are accounted (ACK_MASK sent) and the replies written, before the state goes. */
 static void catch_up(int fd, fw_t *fw)
 {
     fw_poll(fw);
