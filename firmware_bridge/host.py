@@ -295,6 +295,8 @@ class SyncClient:
                     "overruns": d.overruns, "partial_frames": d.partial, "frames": d.frames,
                     "bytes_in": d.bytes_in})
         out.update(c.as_dict())
+        cs = self.link.clock_sync  # the deadline margin (PULSE_BY) and the ACK mapping rest on it
+        out["clock_uncertainty_us"] = int(min(cs.uncertainty_ns, 1e12) // 1000)
         out["sent"] = c.pulses_sent
         return out
 

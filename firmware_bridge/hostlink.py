@@ -86,6 +86,7 @@ class Link:
         self.decoder = FrameDecoder(synced=False)
         self.rx_seq = SeqTracker()
         self.unwrapper = Unwrapper32()
+        self._last_ack_mask: tuple[int, int] | None = None  # (frame_id, t_us) of the latest ACK_MASK
         #: set while a handshake-complete link is held (for ``open(wait=True)``)
         self.connected = threading.Event()
         self.stopped = threading.Event()
@@ -363,13 +364,25 @@ class Link:
             self.ledger.resolve_ack(pos)
 
     def _on_ack_mask(self, msg: m.AckMask, rx_ns: int) -> None:
-        """An ACK that also settles the lost ACKs of the 32 frames before it (firmware 0.3)."""
-        pos = self.ledger.match_ack(msg.frame_id)
-        if pos >= 0:
-            timed = self.ledger.settle_before(pos, msg.frame_id, msg.fired_before, m.ACK_MASK_BITS)
-            if timed >= 0:  # its own ACK was lost; this one carries its edge time
-                self.counters.acks_recovered += 1
-                self._acked(timed, msg.prev_t_us, rx_ns)
+        """An ACK that also settles the lost ACKs of the 32 frames before it (firmware 0.3).
+
+        The device repeats its latest ACK_MASK after each HEARTBEAT while pulses
+        arrive (a run of refused pulses sends none): a repeat of a frame already
+        resolved settles the pulses before it and is not unexpected.
+        """
+        led, key = self.ledger, (msg.frame_id, msg.t_us)
+        pos = led.find_open(msg.frame_id)
+        timed = led.settle_before(pos if pos >= 0 else led.published, msg.frame_id, msg.fired_before,
+                                  m.ACK_MASK_BITS)
+        if timed >= 0:  # its own ACK was lost; this one carries its edge time
+            self.counters.acks_recovered += 1
+            self._acked(timed, msg.prev_t_us, rx_ns)
+        if pos < 0:
+            if key == self._last_ack_mask:
+                self.counters.ack_mask_repeats += 1
+            else:
+                led.unexpected_acks += 1
+        self._last_ack_mask = key
         self._acked(pos, msg.t_us, rx_ns)
 
     def _on_pong(self, msg: m.Pong, rx_ns: int) -> None:

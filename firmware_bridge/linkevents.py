@@ -68,6 +68,7 @@ class LinkCounters:
     config_mismatch: int = 0
     device_host_timeouts: int = 0
     acks_recovered: int = 0  # lost ACKs whose edge time a later ACK_MASK carried
+    ack_mask_repeats: int = 0  # ACK_MASKs the device repeated after a HEARTBEAT (frame already resolved)
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)

@@ -173,14 +173,18 @@ class PulseLedger:
         while self._head < end and not self._open(self._head):
             self._head += 1
 
-    def match_ack(self, frame_id: int) -> int:
-        """The position of the open pulse an ACK for (u32) ``frame_id`` names, or -1 (counted unexpected)."""
+    def find_open(self, frame_id: int) -> int:
+        """The position of the open pulse of (u32) ``frame_id``, or -1."""
         pos, end = self._head, self.published
         while pos < end and not (self._open(pos) and self._frame[pos & self._mask] & _U32 == frame_id):
             pos += 1
-        if pos == end:
+        return -1 if pos == end else pos
+
+    def match_ack(self, frame_id: int) -> int:
+        """The position of the open pulse an ACK for (u32) ``frame_id`` names, or -1 (counted unexpected)."""
+        pos = self.find_open(frame_id)
+        if pos < 0:
             self.unexpected_acks += 1
-            return -1
         return pos
 
     def frame_at(self, pos: int) -> int:
@@ -197,6 +201,10 @@ class PulseLedger:
 
     def settle_before(self, pos: int, frame_id: int, fired_before: int, bits: int = 32) -> int:
         """Settle the open pulses before ``pos`` from an ACK_MASK for (u32) ``frame_id``.
+
+        ``pos`` is that frame's open position, or :attr:`published` for an
+        ACK_MASK repeated after its frame was resolved (pulses written after
+        ``frame_id`` lie outside its bits and are left alone).
 
         An open pulse ``i + 1`` frame ids before ``frame_id`` (``i < bits``) is
         FIRED when bit i of ``fired_before`` is set, else NO_EDGE; those further

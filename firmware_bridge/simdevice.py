@@ -121,6 +121,8 @@ class SimDevice:
         self._pulses: deque[PinPulse] = deque()
         self.pulses_emitted = 0
         self._fired = (-1, 0, 0)  # the latest pulse ACKed: u32 frame id (-1: none since boot), its mask, t_us
+        self._last_ack_mask: m.AckMask | None = None  # repeated after a HEARTBEAT while pulses arrive
+        self._pulse_since_heartbeat = False
         self.pulses_late = 0
         self.rx_frames = 0
         self.rx_msg_errors = 0
@@ -282,6 +284,7 @@ class SimDevice:
 
     def _pulse(self, msg, seq: int, width_us: int, deadline_us: int | None, now_ns: int) -> None:
         """Schedule and ACK a frame pulse, or refuse it with one ERROR (never rate limited)."""
+        self._pulse_since_heartbeat = True
         width = width_us or self.config.pulse_width_us
         now_us = self.device_us(now_ns)
         while self._pulses and self._pulses[0].end_us <= now_us:
@@ -315,7 +318,8 @@ class SimDevice:
         prev_frame, prev_mask, prev_t_us = self._fired
         mask = m.fired_mask_after(prev_frame, prev_mask, frame_id)
         self._fired = (frame_id, mask, t_us)
-        return m.AckMask(frame_id, t_us, prev_t_us if mask else 0, mask)
+        self._last_ack_mask = m.AckMask(frame_id, t_us, prev_t_us if mask else 0, mask)
+        return self._last_ack_mask
 
     def _emit_edges(self, host_ns: int) -> None:
         while self._edges and self._edges[0][0] <= host_ns:
@@ -344,6 +348,9 @@ class SimDevice:
             hb = m.Heartbeat(t & U32, self._status(t), self.pulses_emitted & U32, self.rx_frames & U32,
                              min(self.rx_errors, 0xFFFF), min(self.tx_dropped, 0xFFFF))
             self._send(hb, self.host_ns_at(t))
+            if self._pulse_since_heartbeat and self._last_ack_mask is not None:
+                self._send(self._last_ack_mask, self.host_ns_at(t))  # a run of refusals sends no ACK_MASK
+            self._pulse_since_heartbeat = False
             self._next_heartbeat_us += self.config.heartbeat_ms * 1000
 
     def _check_host_timeout(self, host_ns: int) -> None:

@@ -28,6 +28,8 @@ def test_handshake_configures_the_device():
         assert tr.device.config == cfg and tr.device.configured
         assert client.link.config_ack == m.ConfigAck(500, 1, 0, 10, 100, 0)
         assert client.clock_sync.n_samples >= 8
+        # half the 400 us round trip, and a fit residual: what the PULSE_BY deadline gives up
+        assert 200 <= client.counters()["clock_uncertainty_us"] < 50_000
         assert wait_for(lambda: client.link.counters.heartbeats >= 2)
         events = client.drain_events()
         assert any(isinstance(e, m.Heartbeat) and e.status & m.STATUS_CONFIGURED for e in events)

@@ -157,6 +157,40 @@ def test_the_deadline_counts_from_present_not_from_the_write():
     assert not tr.device.pin_log and tr.device.pulses_late == 1
 
 
+class _LosesAckMasks(SimTransport):
+    """A cable that destroys the first ACK_MASK of each frame id in ``lose`` (a fake is the real class)."""
+
+    lose: set = set()
+
+    def _damage(self, data: bytes) -> bytes:
+        data = super()._damage(data)
+        if data.endswith(b"\x00") and data.count(0) == 1 and data[0] != 0:
+            (payload,) = FrameDecoder(synced=True).feed(data)
+            msg = m.decode_payload(payload).message
+            if type(msg) is m.AckMask and msg.frame_id in self.lose:
+                self.lose = self.lose - {msg.frame_id}
+                return b""
+        return data
+
+
+def test_a_lost_ack_before_a_run_of_refusals_is_settled_by_the_repeat_after_a_heartbeat():
+    """Frame 1 fires, its ACK_MASK is destroyed, every later pulse is refused LATE (no ACK_MASK): the
+    device repeats its latest ACK_MASK after the next HEARTBEAT, so frame 1 still ends ACKED with its time."""
+    tr = _LosesAckMasks("sim://")
+    tr.lose = {1}
+    with SyncClient(tr) as client:
+        assert client.send_pulse(1) is S.SENT
+        for k in range(2, 40):  # ~0.3 s of pulses 10 ms past their present: all refused
+            client.send_pulse(k, presented_ns=time.monotonic_ns() - 10_000_000)
+            time.sleep(1 / 120)
+        assert wait_for(lambda: accounted(client) == 39)
+        acks = client.drain_acks()
+        c = client.counters()
+    assert [a.frame_id for a in acks] == [1] and acks[0].device_us == tr.device.pin_log[0].start_us
+    assert c["missing_late"] == 38 and c["missing_no_ack"] == 0
+    assert c["ack_mask_repeats"] >= 1 and c["unexpected_acks"] == 0
+
+
 class _FixedClockSync:
     """Device µs = host ns // 1000, with a stated uncertainty."""
 

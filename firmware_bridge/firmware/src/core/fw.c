@@ -85,13 +85,15 @@ static void fw_on_hello(fw_t *fw)
 }
 
 /* PULSE and PULSE_BY: schedule the frame pulse (its ACK_MASK follows its
- * leading edge, fw_output.c), or refuse it (ERROR, one per pulse). PULSE_BY
+ * leading edge, fw_output.c), or refuse it (ERROR, one per pulse); either
+ * way the next HEARTBEAT repeats the latest ACK_MASK. PULSE_BY
  * carries a deadline in this device's clock, which the host knows only after
  * a CONFIG since boot. */
 static void fw_pulse(fw_t *fw, uint8_t type, uint8_t seq, uint32_t frame_id, uint32_t width,
                      const uint32_t *deadline_us)
 {
     uint8_t err = ERR_NOT_CONFIGURED;
+    fw->hb_pulse_seen = 1; /* any outcome: the next HEARTBEAT repeats the latest ACK_MASK */
     if (!deadline_us || (fw->flags & STATUS_CONFIGURED))
         err = fw_out_pulse(fw, frame_id, width ? width : fw->cfg.pulse_width_us, deadline_us);
     if (err) {
@@ -288,6 +290,7 @@ static void fw_poll_heartbeat(fw_t *fw, uint32_t now)
     le_put_u16(b + 13, fw->n.rx_errors);
     le_put_u16(b + 15, fw->n.tx_dropped);
     fw_send(fw, MSG_HEARTBEAT, BODY_HEARTBEAT);
+    fw_out_ack_repeat(fw);
 }
 
 static void fw_poll_host_timeout(fw_t *fw, uint32_t now)

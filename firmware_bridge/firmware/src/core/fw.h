@@ -73,6 +73,8 @@ typedef struct fw {
     uint32_t hist_frame;     /* frame id of the latest leading edge */
     uint32_t hist_mask;      /* its ACK_MASK.fired_before */
     uint32_t hist_t_us;      /* its leading edge's device time */
+    uint32_t hist_prev_t_us; /* its ACK_MASK.prev_t_us (repeated at HEARTBEATs) */
+    uint8_t hb_pulse_seen;   /* a PULSE / PULSE_BY arrived since the previous HEARTBEAT */
     uint8_t payload[PROTO_PAYLOAD_MAX];
     uint8_t wire[PROTO_WIRE_MAX];
 } fw_t;

@@ -52,5 +52,10 @@ uint32_t fw_fired_mask(uint32_t prev_frame, uint32_t prev_mask, uint8_t prev_val
  * fired-frame history). */
 uint8_t fw_out_pulse(fw_t *fw, uint32_t frame_id, uint32_t width_us, const uint32_t *deadline_us);
 void fw_out_barcode_poll(fw_t *fw);
+/* Right after a HEARTBEAT: the latest ACK_MASK sent again (same body, next
+ * seq) if the history is valid and a PULSE / PULSE_BY arrived (any outcome)
+ * since the previous HEARTBEAT, so an ACK_MASK lost before a run of refused
+ * pulses (which send none) is still settled. Never changes the history. */
+void fw_out_ack_repeat(fw_t *fw);
 
 #endif
