@@ -14,6 +14,7 @@ import numpy as np
 
 from controller.records import TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS, TrackState
 from controller.session_log import FRAME_COLUMNS, POSE_COLUMNS, TRACKING_COLUMNS, connect
+from firmware_bridge.pulses import ON_THE_WIRE
 
 _POSE_SHAPES = {"pose": (24,), "world_pos_mm": (4, 3), "world_rot": (4, 3, 3)}
 
@@ -214,6 +215,7 @@ def summarize(path) -> dict:
         "stages": _stages(s, render_ahead > 0),
         "present_interval": _stats_us(np.diff(s["presented_ns"])),
         "sync": {"acked": int(acked.sum()), "missing_acks": int((~acked).sum()),
+                 "on_the_wire": int(np.isin(f["pulse_status"][shown], [int(c) for c in ON_THE_WIRE]).sum()),
                  "longest_ack_gap": _longest_run(~acked),
                  "pulse_status": _pulse_status_counts(f["pulse_status"]),
                  "pulse_to_device_edge": _stats_us((s["device_pulse_host_ns"] - s["pulse_ns"])[mapped]),

@@ -40,3 +40,5 @@ def test_lossy_link_every_pulse_has_a_final_status_in_its_row(tmp_path, rig_bund
     s = summarize(session)
     assert s["sync"]["pulse_status"].get("acked") == int(acked.sum())
     assert sum(s["sync"]["pulse_status"].values()) == int(shown.sum())
+    fired = int((status[shown] == PulseStatus.FIRED).sum())  # ACK lost, a later ACK_MASK said its edge happened
+    assert s["sync"]["on_the_wire"] == int(acked.sum()) + fired

@@ -16,7 +16,7 @@ SIMHAL  := src/sim/hal_sim.c
 HEADERS := $(wildcard src/*.h src/core/*.h src/sim/*.h src/avr/*.h tests/*.h)
 TESTS   := tests/main.c tests/testdev.c tests/msgdesc.c tests/test_vectors.c \
            tests/test_codec.c tests/test_core.c tests/test_output.c \
-           tests/test_ack_mask.c
+           tests/test_ack_mask.c tests/test_ack_repeat.c
 VECTORS ?= ../vectors/vectors.txt
 
 AVR_CC   := avr-gcc

@@ -22,5 +22,6 @@ int main(int argc, char **argv)
     test_core();
     test_output();
     test_ack_mask();
+    test_ack_repeat();
     return check_summary();
 }

@@ -12,6 +12,7 @@ void test_codec(void);
 void test_core(void);
 void test_output(void);
 void test_ack_mask(void);
+void test_ack_repeat(void);
 
 /* A device on the simulated board with a hand-set clock. */
 typedef struct reply {
