@@ -28,31 +28,30 @@ uint32_t fw_fired_mask(uint32_t prev_frame, uint32_t prev_mask, uint8_t prev_val
     return (prev_mask << d) | (UINT32_C(1) << (d - 1u));
 }
 
-/* Send an ACK_MASK with this body. */
-static void fw_out_send_ack_mask(fw_t *fw, uint32_t frame, uint32_t t_us, uint32_t prev_t_us,
-                                 uint32_t mask)
+/* Send the ACK_MASK of the latest leading edge (the history's). */
+static void fw_out_send_ack_mask(fw_t *fw)
 {
     uint8_t *b = fw_body(fw);
-    le_put_u32(b, frame);
-    le_put_u32(b + 4, t_us);
-    le_put_u32(b + 8, prev_t_us);
-    le_put_u32(b + 12, mask);
+    le_put_u32(b, fw->hist_frame);
+    le_put_u32(b + 4, fw->hist_t_us);
+    le_put_u32(b + 8, fw->hist_prev_t_us);
+    le_put_u32(b + 12, fw->hist_mask);
     fw_send(fw, MSG_ACK_MASK, BODY_ACK_MASK);
 }
 
-/* Frame `frame`'s leading edge happened at t_us: send its ACK_MASK (the
- * fired-frame history before it), then record it. The history advances
- * even if the reply is dropped (tx full): a later ACK_MASK still reports it. */
+/* Frame `frame`'s leading edge happened at t_us: record it in the history
+ * (with the fired-frame history before it), then send its ACK_MASK. The
+ * history advances even if the reply is dropped (tx full): a later ACK_MASK
+ * still reports it. */
 static void fw_out_ack_mask(fw_t *fw, uint32_t frame, uint32_t t_us)
 {
     uint32_t mask = fw_fired_mask(fw->hist_frame, fw->hist_mask, fw->hist_valid, frame);
-    uint32_t prev_t_us = mask ? fw->hist_t_us : 0u; /* bit d-1 = the previous edge */
+    fw->hist_prev_t_us = mask ? fw->hist_t_us : 0u; /* bit d-1 = the previous edge */
     fw->hist_frame = frame;
     fw->hist_mask = mask;
     fw->hist_t_us = t_us;
-    fw->hist_prev_t_us = prev_t_us;
     fw->hist_valid = 1;
-    fw_out_send_ack_mask(fw, frame, t_us, prev_t_us, mask);
+    fw_out_send_ack_mask(fw);
 }
 
 void fw_out_ack_repeat(fw_t *fw)
@@ -60,7 +59,7 @@ void fw_out_ack_repeat(fw_t *fw)
     uint8_t due = fw->hist_valid && fw->hb_pulse_seen;
     fw->hb_pulse_seen = 0;
     if (due)
-        fw_out_send_ack_mask(fw, fw->hist_frame, fw->hist_t_us, fw->hist_prev_t_us, fw->hist_mask);
+        fw_out_send_ack_mask(fw); /* the history unchanged */
 }
 
 /* The leading edge of the oldest scheduled pulse happened: acknowledge it. */
