@@ -89,7 +89,9 @@ def start_xvfb(*screens: str):
     """Start Xvfb with one X screen per ``screens`` entry ("WxHxD"; skip locally / fail in CI when
     missing) and yield an :class:`XvfbServer`."""
     xvfb = require_program("Xvfb", "apt-get install -y xvfb")
-    args = [xvfb, "-displayfd", "1", "-nolisten", "tcp"]
+    # -noreset: by default Xvfb regenerates when its last client disconnects, and a client that
+    # connects meanwhile (the next test's subprocess) sees its connection reset
+    args = [xvfb, "-displayfd", "1", "-nolisten", "tcp", "-noreset"]
     for i, screen in enumerate(screens or ("640x480x24",)):
         args += ["-screen", str(i), screen]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
