@@ -6,7 +6,8 @@ trips: it keeps a window of samples, uses only those with the smallest
 round-trip times (the least queueing), and fits host time as a straight line
 in device time by least squares (``numpy.polyfit``), which gives the offset
 and the drift. It maps device µs to host monotonic ns with an uncertainty of
-half the minimum RTT plus the fit's RMS residual.
+half the largest RTT among the samples it fits plus the fit's RMS residual
+(each sample's offset can be wrong by half its own round trip).
 """
 
 from __future__ import annotations
@@ -139,8 +140,11 @@ class ClockSync:
             slope, intercept = 1000.0, float(np.mean(y - 1000.0 * x))
         resid = y - (slope * x + intercept)
         rms = float(np.sqrt(np.mean(resid**2)))
-        min_rtt = samples[0].rtt_ns
-        return _Fit(dev_ref, host_ref, float(slope), float(intercept), min_rtt / 2 + rms, min_rtt, len(best))
+        # each sample's offset is wrong by at most half its own RTT (the unknown asymmetry), so the
+        # fit of the samples used is bounded by the largest of them, not the smallest
+        bound_rtt = best[-1].rtt_ns
+        return _Fit(dev_ref, host_ref, float(slope), float(intercept), bound_rtt / 2 + rms, samples[0].rtt_ns,
+                    len(best))
 
     def to_host_ns(self, device_us: int, epoch: int | None = None) -> int:
         """Host monotonic ns at device time ``device_us`` (unwrapped); -1 before the first sample.
@@ -167,7 +171,7 @@ class ClockSync:
 
     @property
     def uncertainty_ns(self) -> float:
-        """Half the minimum RTT plus the fit's RMS residual, ns (inf before any sample)."""
+        """Half the largest RTT of the samples the fit uses plus its RMS residual, ns (inf before any sample)."""
         return self._fit.uncertainty_ns if self._fit else float("inf")
 
     @property

@@ -50,7 +50,8 @@ def _exchanges(n, offset_us, drift_ppm, seed, span_s=20.0):
 def test_clock_sync_recovers_offset_and_drift(drift_ppm):
     cs = ClockSync()
     offset_us, rate = 3_000_000_000, 1 + drift_ppm * 1e-6
-    for s in _exchanges(64, offset_us, drift_ppm, seed=int(drift_ppm)):
+    samples = _exchanges(64, offset_us, drift_ppm, seed=int(drift_ppm))
+    for s in samples:
         cs.add(s)
     assert cs.ready and cs.n_samples == 64
     assert abs(cs.drift_ppm - drift_ppm) < 20
@@ -58,7 +59,28 @@ def test_clock_sync_recovers_offset_and_drift(drift_ppm):
         dev_us = offset_us + int(host_ns * rate) // 1000
         err = abs(cs.to_host_ns(dev_us) - host_ns)
         assert err <= cs.uncertainty_ns + 1000, (err, cs.uncertainty_ns)
-    assert 100_000 <= cs.uncertainty_ns < 400_000
+    # half the largest round trip of the best half (the fit's samples), plus a residual of tens of µs
+    half_used = sorted(x.rtt_ns for x in samples)[31] / 2
+    assert half_used <= cs.uncertainty_ns < half_used + 150_000
+
+
+def test_the_uncertainty_covers_a_fit_of_asymmetric_round_trips():
+    """One quick symmetric exchange, the rest slow on the way up: every offset but one is 200 µs off.
+
+    Half the *smallest* RTT (100 µs) would understate the error of the fit (~190 µs);
+    half the largest RTT of the samples used bounds it.
+    """
+    cs = ClockSync()
+    samples = [PingSample(10**12, 10**9 + 100, 10**9 + 100, 10**12 + 200_000)]  # 100 µs each way
+    for i in range(1, 64):
+        h0 = 10**12 + i * 10**9 // 4
+        t = 10**9 + (h0 - 10**12 + 500_000) // 1000  # 500 µs up
+        samples.append(PingSample(h0, t, t, h0 + 600_000 + i))  # 100 µs down
+    for s in samples:
+        cs.add(s)
+    err = abs(cs.to_host_ns(10**9 + 8_000_000) - (10**12 + 8 * 10**9))
+    assert err > cs.min_rtt_ns / 2  # what the old bound promised
+    assert err <= cs.uncertainty_ns
 
 
 def test_clock_sync_single_sample_and_reset():
