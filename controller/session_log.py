@@ -37,7 +37,7 @@ import numpy as np
 
 from controller.realtime import Role, step_down
 from firmware_bridge import messages as m
-from firmware_bridge.pulses import PulseStatus
+from firmware_bridge.pulses import FATE_UNKNOWN, PulseStatus
 from controller.records import (COL_FRAME, COL_PRESENTED, FLAG_COLUMNS, TCOL_READ, TCOL_STATE,
                                 TIME_COLUMNS, TRACK_FLOAT_COLUMNS, TRACK_INT_COLUMNS, FrameRing, TrackState)
 from vpigeon.errors import SessionError
@@ -67,11 +67,16 @@ _INSERT = (f"INSERT OR REPLACE INTO frames ({', '.join(TIME_COLUMNS + FLAG_COLUM
            f"VALUES ({', '.join('?' * (len(TIME_COLUMNS) + len(FLAG_COLUMNS) + len(POSE_COLUMNS)))})")
 _INSERT_TRACKING = (f"INSERT OR REPLACE INTO tracking (frame_id, {', '.join(TRACKING_COLUMNS)}) "
                     f"VALUES ({', '.join('?' * (1 + len(TRACKING_COLUMNS)))})")
+#: statuses a later ACK or FIRED replaces: still SENT, or left fate-unknown by a link loss (a device that came
+#: back without a reboot may still report the edge: the frame is revised)
+_REVISABLE = ", ".join(str(int(s)) for s in sorted((PulseStatus.SENT, *FATE_UNKNOWN)))
 _JOIN_ACK = (f"UPDATE frames SET device_pulse_us = ?, device_pulse_host_ns = ?, pulse_status = CASE "
-             f"WHEN pulse_status = {int(PulseStatus.SENT)} THEN {int(PulseStatus.ACKED)} ELSE pulse_status END "
+             f"WHEN pulse_status IN ({_REVISABLE}) THEN {int(PulseStatus.ACKED)} ELSE pulse_status END "
              "WHERE frame_id = ?")
-#: a SENT pulse's later outcome (no ACK, BUSY, link down...) replaces SENT in its frame's row
-_JOIN_OUTCOME = f"UPDATE frames SET pulse_status = ? WHERE frame_id = ? AND pulse_status = {int(PulseStatus.SENT)}"
+#: a SENT pulse's later outcome (no ACK, BUSY, link down...) replaces SENT in its frame's row; FIRED also
+#: replaces a link-loss status
+_JOIN_OUTCOME = (f"UPDATE frames SET pulse_status = ?1 WHERE frame_id = ?2 AND (pulse_status = {int(PulseStatus.SENT)} "
+                 f"OR (?1 = {int(PulseStatus.FIRED)} AND pulse_status IN ({_REVISABLE})))")
 _FRAME_EXISTS = "SELECT 1 FROM frames WHERE frame_id = ?"
 #: how often the writer stores the sync device's counters in ``meta.device_counters`` (kill -9 keeps them)
 COUNTERS_EVERY_S = 5.0

@@ -22,6 +22,7 @@ import threading
 from collections import deque
 
 from firmware_bridge import messages as m
+from firmware_bridge.acks import AckHandler
 from firmware_bridge.clocksync import ClockSync, PingSample, Unwrapper32
 from firmware_bridge.codec import FrameDecoder, SeqTracker
 from firmware_bridge.linkevents import LinkCounters, LinkEvent, LinkEventKind, LinkListener
@@ -86,7 +87,8 @@ class Link:
         self.decoder = FrameDecoder(synced=False)
         self.rx_seq = SeqTracker()
         self.unwrapper = Unwrapper32()
-        self._last_ack_mask: tuple[int, int] | None = None  # (frame_id, t_us) of the latest ACK_MASK
+        #: turns ACK / ACK_MASK into resolved pulses and ACK records (firmware_bridge.acks)
+        self.acks = AckHandler(self.ledger, self.unwrapper, self.clock_sync, self.counters, listener)
         #: set while a handshake-complete link is held (for ``open(wait=True)``)
         self.connected = threading.Event()
         self.stopped = threading.Event()
@@ -336,7 +338,13 @@ class Link:
             return
         fresh = self.rx_seq.observe(seq)
         c.seq_lost, c.seq_duplicates = self.rx_seq.lost, self.rx_seq.duplicates
-        if fresh:
+        if not fresh:
+            return
+        if type(msg) is m.AckMask:
+            self.acks.on_ack_mask(msg, rx_ns)
+        elif type(msg) is m.Ack:
+            self.acks.on_ack(msg, rx_ns)
+        else:
             getattr(self, _HANDLERS[type(msg)])(msg, rx_ns)
 
     # --- handlers -----------------------------------------------------------------------
@@ -352,38 +360,6 @@ class Link:
             self.counters.config_mismatch += 1
         self.config_ack = msg
         self.listener.on_message(msg)
-
-    def _on_ack(self, msg: m.Ack, rx_ns: int) -> None:
-        self._acked(self.ledger.match_ack(msg.frame_id), msg.t_us, rx_ns)
-
-    def _acked(self, pos: int, t_us: int, rx_ns: int) -> None:
-        """The pulse at ledger ``pos`` (-1: none open) had its leading edge at device ``t_us`` (u32)."""
-        device_us = self.unwrapper.unwrap(t_us)
-        if pos >= 0:  # the record first, then the count: whoever sees the count can drain the record
-            self.listener.on_ack(self.ledger.frame_at(pos), device_us, rx_ns, self.clock_sync.epoch)
-            self.ledger.resolve_ack(pos)
-
-    def _on_ack_mask(self, msg: m.AckMask, rx_ns: int) -> None:
-        """An ACK that also settles the lost ACKs of the 32 frames before it (firmware 0.3).
-
-        The device repeats its latest ACK_MASK after each HEARTBEAT while pulses
-        arrive (a run of refused pulses sends none): a repeat of a frame already
-        resolved settles the pulses before it and is not unexpected.
-        """
-        led, key = self.ledger, (msg.frame_id, msg.t_us)
-        pos = led.find_open(msg.frame_id)
-        timed = led.settle_before(pos if pos >= 0 else led.published, msg.frame_id, msg.fired_before,
-                                  m.ACK_MASK_BITS)
-        if timed >= 0:  # its own ACK was lost; this one carries its edge time
-            self.counters.acks_recovered += 1
-            self._acked(timed, msg.prev_t_us, rx_ns)
-        if pos < 0:
-            if key == self._last_ack_mask:
-                self.counters.ack_mask_repeats += 1
-            else:
-                led.unexpected_acks += 1
-        self._last_ack_mask = key
-        self._acked(pos, msg.t_us, rx_ns)
 
     def _on_pong(self, msg: m.Pong, rx_ns: int) -> None:
         h0 = self.writer.ping_h0.pop(msg.token, None)
@@ -443,7 +419,6 @@ class Link:
 #: ERROR codes that refuse a pulse -> the frame's later status
 _REFUSED = {m.ErrorCode.BUSY: PulseStatus.BUSY, m.ErrorCode.BAD_ARG: PulseStatus.REJECTED,
             m.ErrorCode.LATE: PulseStatus.LATE, m.ErrorCode.NOT_CONFIGURED: PulseStatus.REBOOTED}
-_HANDLERS = {m.Info: "_on_info", m.ConfigAck: "_on_config_ack", m.Ack: "_on_ack", m.AckMask: "_on_ack_mask",
-             m.Pong: "_on_pong",
+_HANDLERS = {m.Info: "_on_info", m.ConfigAck: "_on_config_ack", m.Pong: "_on_pong",
              m.Photodiode: "_on_photodiode", m.Heartbeat: "_on_heartbeat", m.Stopped: "_on_stopped",
              m.Error: "_on_error"}

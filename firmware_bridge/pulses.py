@@ -73,6 +73,11 @@ LATER = frozenset({PulseStatus.ACKED, PulseStatus.NO_ACK, PulseStatus.BUSY, Puls
                    PulseStatus.FIRED, PulseStatus.NO_EDGE})
 #: later codes of a pulse whose edge the device produced
 ON_THE_WIRE = frozenset({PulseStatus.ACKED, PulseStatus.FIRED})
+#: later codes of a pulse in flight when the link went down: it may have fired (a device that comes
+#: back without a reboot may still say so, and the frame is revised to ACKED or FIRED)
+FATE_UNKNOWN = frozenset({PulseStatus.LINK_TIMEOUT, PulseStatus.DISCONNECTED})
+#: link-loss resolutions kept for revision (2 s at 120 Hz)
+UNKNOWN_KEPT = 256
 
 
 class MissingPulse(NamedTuple):
@@ -127,6 +132,9 @@ class PulseLedger:
         self.missing_overflow = 0
         self.counts = [0] * len(PulseStatus)  # later outcomes, by status value
         self.unexpected_acks = 0
+        #: (u32 frame id, frame id, status) of pulses resolved by link loss, newest last (consumer side)
+        self._unknown: deque[tuple[int, int, PulseStatus]] = deque(maxlen=UNKNOWN_KEPT)
+        self.revised = 0
 
     @property
     def acked(self) -> int:
@@ -268,6 +276,34 @@ class PulseLedger:
         for pos in range(self._head, self.published):
             if self._open(pos):
                 self._resolve(pos, status)
+                if status in FATE_UNKNOWN:
+                    frame = self._frame[pos & self._mask]
+                    self._unknown.append((frame & _U32, frame, status))
                 n += 1
         self._head = self.published
         return n
+
+    def revise(self, frame_id: int, status: PulseStatus) -> int:
+        """A pulse resolved by link loss turned out ACKED or FIRED: revise it; its frame id, or -1.
+
+        ``frame_id`` is the u32 id a late ACK / ACK_MASK names. A FIRED revision
+        is reported again through :attr:`missing`; an ACKED one through the
+        caller's ACK record.
+        """
+        for k, (u32, frame, old) in enumerate(self._unknown):
+            if u32 == frame_id:
+                del self._unknown[k]
+                self.counts[old] -= 1
+                self.counts[status] += 1
+                self.revised += 1
+                if status is not PulseStatus.ACKED:
+                    self.missing.append(MissingPulse(frame, status))
+                return frame
+        return -1
+
+    def revise_fired(self, frame_id: int, fired_before: int, bits: int = 32) -> None:
+        """Revise to FIRED every pulse resolved by link loss that an ACK_MASK for ``frame_id`` says fired."""
+        for u32, _, _ in list(self._unknown):
+            i = (frame_id - 1 - u32) & _U32
+            if i < bits and fired_before >> i & 1:
+                self.revise(u32, PulseStatus.FIRED)

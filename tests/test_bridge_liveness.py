@@ -191,6 +191,28 @@ def test_a_lost_ack_before_a_run_of_refusals_is_settled_by_the_repeat_after_a_he
     assert c["ack_mask_repeats"] >= 1 and c["unexpected_acks"] == 0
 
 
+def test_a_pulse_whose_ack_a_hang_held_up_is_revised_when_the_device_comes_back():
+    """Frame 5 fires, its ACK_MASK is lost, the device hangs 1 s: the host logs frame 5 link_timeout and
+    reconnects; the device (not rebooted) repeats its latest ACK_MASK, so frame 5 is revised to ACKED."""
+    tr = _LosesAckMasks("sim://")
+    tr.lose = {5}
+    with SyncClient(tr) as client:
+        for k in range(5):
+            assert client.send_pulse(k) is S.SENT
+            assert wait_for(lambda: client.counters()["acked"] == k + 1)
+        assert client.send_pulse(5) is S.SENT
+        assert wait_for(lambda: 5 in {p.frame_id for p in tr.device.pin_log})
+        tr.hang(1000)
+        assert wait_for(lambda: client.counters()["missing_link_timeout"] == 1)
+        assert wait_for(lambda: client.counters()["pulses_revised"] == 1, 10)
+        acks = client.drain_acks()
+        missing = client.drain_missing()
+        c = client.counters()
+    assert [a.frame_id for a in acks] == list(range(6)) and acks[5].device_us == tr.device.pin_log[5].start_us
+    assert missing == [(5, S.LINK_TIMEOUT)]  # first resolved by the link loss, then revised by the ACK record
+    assert c["missing_link_timeout"] == 0 and c["acked"] == 6 and c["reboots"] == 0 and c["unexpected_acks"] == 0
+
+
 class _FixedClockSync:
     """Device µs = host ns // 1000, with a stated uncertainty."""
 

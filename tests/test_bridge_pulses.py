@@ -121,3 +121,18 @@ def test_fired_mask_restarts_when_frame_ids_go_back_or_repeat():
     assert m.fired_mask_after(5, 0, 6) == 1 and m.fired_mask_after(6, 1, 7) == 3
     assert m.fired_mask_after(7, 3, 7) == 0 and m.fired_mask_after(7, 3, 2) == 0
     assert m.fired_mask_after(7, 3, 7 + 32) == 1 << 31 and m.fired_mask_after(7, 3, 7 + 33) == 0
+
+
+def test_pulses_left_by_a_link_loss_can_be_revised_once():
+    led = PulseLedger()
+    for seq, fid in enumerate((20, 21, 22, 23)):
+        _publish(led, fid, seq, 0)
+    assert led.resolve_all(PulseStatus.LINK_TIMEOUT) == 4
+    assert led.revise(21, PulseStatus.ACKED) == 21 and led.revise(21, PulseStatus.ACKED) == -1  # once
+    led.revise_fired(24, fired_before=0b101, bits=32)  # bit 0: frame 23, bit 2: frame 21 (done already)
+    assert led.counts[PulseStatus.LINK_TIMEOUT] == 2 and led.acked == 1 and led.counts[PulseStatus.FIRED] == 1
+    assert list(led.missing)[-1] == (23, PulseStatus.FIRED) and led.revised == 2
+    led2 = PulseLedger()
+    _publish(led2, 30, 0, 0)
+    led2.resolve_all(PulseStatus.CLOSED)  # closed by us: not a link loss, nothing to revise
+    assert led2.revise(30, PulseStatus.ACKED) == -1

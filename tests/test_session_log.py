@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from controller.cli_session import main as session_main
-from controller.records import (COL_FRAME, COL_MODE, COL_PATCH, COL_PRESENTED, COL_PULSE, COL_SCHEDULED,
-                                COL_STARTED, FrameRing)
+from controller.records import (COL_FRAME, COL_MODE, COL_PATCH, COL_PRESENTED, COL_PULSE, COL_PULSE_STATUS,
+                                COL_SCHEDULED, COL_STARTED, FrameRing)
+from firmware_bridge.pulses import PulseStatus
 from controller.session_log import SessionLog
 from controller.session_read import read_events, read_frames, read_meta, summarize
 from vpigeon.errors import SessionError
@@ -34,8 +35,9 @@ class FakeSyncSource:
         return out
 
 
-def _fill(ring, k, t0=10**12):
+def _fill(ring, k, t0=10**12, pulse_status=0):
     i = ring.slot()
+    ring.flags[i, COL_PULSE_STATUS] = pulse_status
     ring.times[i, COL_FRAME] = k
     ring.times[i, COL_SCHEDULED] = t0 + k * T
     ring.times[i, COL_STARTED] = t0 + k * T + 1000
@@ -81,6 +83,39 @@ def test_rows_and_sync_join(tmp_path):
     assert np.array_equal(rows["pose"][5], np.arange(24, dtype=np.float32) + 5)
     assert read_meta(tmp_path / "s.sqlite")["seed"] == 1
     assert log.unjoined_acks == 0 and log.unjoined_photodiode == 0
+
+
+class FakeOutcomeSource(FakeSyncSource):
+    """Also later pulse outcomes, like ``SyncClient.drain_missing``."""
+
+    def __init__(self):
+        super().__init__()
+        self.missing = []
+
+    def drain_missing(self):
+        out, self.missing = self.missing, []
+        return out
+
+
+def test_a_link_loss_outcome_is_revised_by_a_late_ack_or_fired(tmp_path):
+    """Frames 1-3 left link_timeout / disconnected by a link loss; the device comes back and says 1 and 2
+    fired (an ACK with its time, a FIRED); 3 stays. An ACK never overrides a final non-link status."""
+    src = FakeOutcomeSource()
+    ring, log = _log(tmp_path, src)
+    for k in range(5):
+        _fill(ring, k, pulse_status=PulseStatus.SENT)
+    src.missing = [(1, PulseStatus.LINK_TIMEOUT), (2, PulseStatus.DISCONNECTED), (3, PulseStatus.LINK_TIMEOUT),
+                   (4, PulseStatus.LATE)]
+    log.flush()
+    src.acks = [(1, 4242, None, 0), (4, 4343, None, 0)]
+    src.missing = [(2, PulseStatus.FIRED)]
+    log.flush()
+    log.close()
+    rows = read_frames(tmp_path / "s.sqlite")
+    status = [PulseStatus(int(x)) for x in rows["pulse_status"]]
+    assert status == [PulseStatus.SENT, PulseStatus.ACKED, PulseStatus.FIRED, PulseStatus.LINK_TIMEOUT,
+                      PulseStatus.LATE]
+    assert rows["device_pulse_us"][1] == 4242
 
 
 @pytest.mark.timing_sensitive
