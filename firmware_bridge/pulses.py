@@ -302,8 +302,20 @@ class PulseLedger:
         return -1
 
     def revise_fired(self, frame_id: int, fired_before: int, bits: int = 32) -> None:
-        """Revise to FIRED every pulse resolved by link loss that an ACK_MASK for ``frame_id`` says fired."""
-        for u32, _, _ in list(self._unknown):
+        """Revise to FIRED every pulse resolved by link loss that an ACK_MASK for ``frame_id`` says fired.
+
+        Runs for every ACK_MASK: it walks the kept pulses newest first and
+        stops at the first one older than the mask's ``bits`` frames (those
+        before it are older still), so it costs nothing once a link loss is
+        more than ``bits`` frames back.
+        """
+        hits = None
+        for u32, _, _ in reversed(self._unknown):
             i = (frame_id - 1 - u32) & _U32
-            if i < bits and fired_before >> i & 1:
-                self.revise(u32, PulseStatus.FIRED)
+            if i < bits:
+                if fired_before >> i & 1:
+                    hits = (hits or []) + [u32]
+            elif i < 1 << 31:
+                break  # older than the window (i >= 2^31: a frame at or after frame_id)
+        for u32 in hits or ():
+            self.revise(u32, PulseStatus.FIRED)
