@@ -5,9 +5,21 @@
 trips: it keeps a window of samples, uses only those with the smallest
 round-trip times (the least queueing), and fits host time as a straight line
 in device time by least squares (``numpy.polyfit``), which gives the offset
-and the drift. It maps device µs to host monotonic ns with an uncertainty of
-half the largest RTT among the samples it fits plus the fit's RMS residual
-(each sample's offset can be wrong by half its own round trip).
+and the drift. Exchanges closer together than ``min_gap_us`` (the connect
+burst) count once, by their quickest, so that a cluster cannot pin the slope
+on one far sample.
+
+Uncertainty: each sample's offset can be wrong by half its own round trip
+(the unknown asymmetry), and a least-squares line is a weighted sum of its
+samples, so at device time ``x0`` the mapping is wrong by at most
+``sum_i |w_i(x0)| * rtt_i / 2`` with ``w_i(x0) = 1/n + (x0 - x̄)(x_i - x̄)/Sxx``:
+no more than ``A + B * |x0 - x̄|`` (:meth:`ClockSync.uncertainty_at_ns`). The
+bound grows away from the samples' centre, which is where the deadline and
+the ACKs are mapped (after the newest). With the rate fixed to 1 (span too
+short to fit it) the rate of the previous connection's fit is used, and its
+own bound plus ``RATE_WANDER_PPM`` per unit of distance is added; with no
+previous rate (first connection, :meth:`ClockSync.forget_rate` for another
+device) the rate is 1 and a resonator's ``DRIFT_TOLERANCE_PPM`` is added.
 """
 
 from __future__ import annotations
@@ -20,6 +32,12 @@ import numpy as np
 
 _WRAP = 1 << 32
 _HALF = 1 << 31
+#: a device clock's rate error the bound allows while the rate is not yet fitted (ceramic resonators: ±0.5 %)
+DRIFT_TOLERANCE_PPM = 5000.0
+#: how far a device's rate may wander between connections (temperature), on top of the last fit's own bound
+RATE_WANDER_PPM = 20.0
+#: the device stamps whole µs: each offset is also off by up to this, ns
+STAMP_RESOLUTION_NS = 1000
 
 
 class Unwrapper32:
@@ -72,7 +90,11 @@ class _Fit(NamedTuple):
     host_ref_ns: int
     ns_per_us: float
     intercept_ns: float
-    uncertainty_ns: float
+    centre_us: float  # x̄, relative to dev_ref_us
+    bound_at_centre_ns: float  # A
+    bound_ns_per_us: float  # B (DRIFT_TOLERANCE_PPM's share when the rate is fixed)
+    newest_us: int  # the newest sample used, relative to dev_ref_us
+    rate_fitted: bool
     min_rtt_ns: int
     n_used: int
 
@@ -88,16 +110,22 @@ class ClockSync:
         Fraction of the window, by smallest RTT, that the fit uses.
     min_span_us : int
         Below this device-time span the drift is not fitted (rate fixed to 1).
+    min_gap_us : int
+        Exchanges less than this (device time) after a group's first join it;
+        the fit takes each group's quickest only.
     """
 
-    def __init__(self, window: int = 64, best_fraction: float = 0.5, min_span_us: int = 2_000_000):
+    def __init__(self, window: int = 64, best_fraction: float = 0.5, min_span_us: int = 2_000_000,
+                 min_gap_us: int = 200_000):
         self.window, self.best_fraction, self.min_span_us = window, best_fraction, min_span_us
+        self.min_gap_us = min_gap_us
         self._samples: deque[PingSample] = deque(maxlen=window)
         self._fit: _Fit | None = None
         self._lock = threading.Lock()
         #: which device clock the fit is for: +1 on every reset (a reconnect, a reboot)
         self.epoch = 0
         self._previous: tuple[int, _Fit | None] = (-1, None)  # the last epoch's final fit
+        self._rate_prior: tuple[float, float] | None = None  # (ns per µs, its bound in ns per µs)
 
     def reset(self) -> None:
         """Drop all samples (a new connection; the device may have rebooted, its clock restarted).
@@ -106,10 +134,18 @@ class ClockSync:
         still be mapped (``to_host_ns(t, epoch)``); older epochs map to -1.
         """
         with self._lock:
-            self._previous = (self.epoch, self._fit)
+            f = self._fit
+            if f is not None and f.rate_fitted:
+                self._rate_prior = (f.ns_per_us, f.bound_ns_per_us + RATE_WANDER_PPM * 1e-3)
+            self._previous = (self.epoch, f)
             self.epoch += 1
             self._samples.clear()
             self._fit = None
+
+    def forget_rate(self) -> None:
+        """Another device answered: its rate is unknown until fitted (the last connection's is not used)."""
+        with self._lock:
+            self._rate_prior = None
 
     @property
     def ready(self) -> bool:
@@ -128,23 +164,24 @@ class ClockSync:
             self._fit = self._refit(list(self._samples))
 
     def _refit(self, samples: list[PingSample]) -> _Fit:
-        samples.sort(key=lambda s: s.rtt_ns)
-        best = samples[: max(2, int(len(samples) * self.best_fraction))]
+        best = sorted(_quickest_per_group(samples, self.min_gap_us), key=lambda s: s.rtt_ns)
+        best = best[: max(2, int(len(best) * self.best_fraction))]
         dev_mid = np.array([(s.t1_us + s.t2_us) / 2 for s in best])
         host_mid = np.array([(s.h0_ns + s.h3_ns) / 2 for s in best])
+        half_rtt = np.array([s.rtt_ns / 2 + STAMP_RESOLUTION_NS for s in best])
         dev_ref, host_ref = int(dev_mid[0]), int(host_mid[0])
         x, y = dev_mid - dev_ref, host_mid - host_ref
-        if len(best) >= 3 and np.ptp(x) >= self.min_span_us:
+        centre = float(x.mean())
+        sxx = float(np.sum((x - centre) ** 2))
+        fitted = len(best) >= 3 and np.ptp(x) >= self.min_span_us
+        if fitted:
             slope, intercept = np.polyfit(x, y, 1)
+            per_us = float(np.sum(np.abs(x - centre) * half_rtt)) / sxx  # also the slope's own bound
         else:
-            slope, intercept = 1000.0, float(np.mean(y - 1000.0 * x))
-        resid = y - (slope * x + intercept)
-        rms = float(np.sqrt(np.mean(resid**2)))
-        # each sample's offset is wrong by at most half its own RTT (the unknown asymmetry), so the
-        # fit of the samples used is bounded by the largest of them, not the smallest
-        bound_rtt = best[-1].rtt_ns
-        return _Fit(dev_ref, host_ref, float(slope), float(intercept), bound_rtt / 2 + rms, samples[0].rtt_ns,
-                    len(best))
+            slope, per_us = self._rate_prior or (1000.0, DRIFT_TOLERANCE_PPM * 1e-3)  # ns per µs
+            intercept = float(np.mean(y - slope * x))
+        return _Fit(dev_ref, host_ref, float(slope), float(intercept), centre, float(half_rtt.mean()), per_us,
+                    int(x.max()), bool(fitted), min(s.rtt_ns for s in samples), len(best))
 
     def to_host_ns(self, device_us: int, epoch: int | None = None) -> int:
         """Host monotonic ns at device time ``device_us`` (unwrapped); -1 before the first sample.
@@ -169,10 +206,23 @@ class ClockSync:
             return -1
         return f.dev_ref_us + int((host_ns - f.host_ref_ns - f.intercept_ns) / f.ns_per_us)
 
+    def uncertainty_at_ns(self, device_us: int) -> float:
+        """The most the mapping can be wrong at device time ``device_us`` (unwrapped), ns; inf before any sample.
+
+        ``A + B * |x0 - x̄|`` (module docstring): grows with the distance from the samples' centre.
+        """
+        f = self._fit
+        if f is None:
+            return float("inf")
+        return f.bound_at_centre_ns + f.bound_ns_per_us * abs(device_us - f.dev_ref_us - f.centre_us)
+
     @property
     def uncertainty_ns(self) -> float:
-        """Half the largest RTT of the samples the fit uses plus its RMS residual, ns (inf before any sample)."""
-        return self._fit.uncertainty_ns if self._fit else float("inf")
+        """:meth:`uncertainty_at_ns` at the newest sample the fit uses, ns (inf before any sample)."""
+        f = self._fit
+        if f is None:
+            return float("inf")
+        return self.uncertainty_at_ns(f.dev_ref_us + f.newest_us)
 
     @property
     def drift_ppm(self) -> float:
@@ -190,3 +240,17 @@ class ClockSync:
             return float("nan")
         dev_us = f.dev_ref_us + (host_ns - f.host_ref_ns - f.intercept_ns) / f.ns_per_us
         return dev_us * 1000.0 - host_ns
+
+
+def _quickest_per_group(samples: list[PingSample], min_gap_us: int) -> list[PingSample]:
+    """The quickest exchange of each group: exchanges less than ``min_gap_us`` after the group's first (time order)."""
+    out: list[PingSample] = []
+    start_us = 0
+    for s in samples:
+        if out and s.t1_us - start_us < min_gap_us:
+            if s.rtt_ns < out[-1].rtt_ns:
+                out[-1] = s
+        else:
+            out.append(s)
+            start_us = s.t1_us
+    return out

@@ -273,7 +273,7 @@ class Link:
         self.rx_seq.reset()
         self.unwrapper.reset()
         self.clock_sync.reset()
-        self.info = self.config_ack = None
+        previous, self.info, self.config_ack = self.info, None, None
         self._last_hb, self._reboot = None, None
         self._pd_last_count = -1
         self.stopped.clear()
@@ -281,6 +281,8 @@ class Link:
             self.writer.new_connection(self.clock.now_ns())
             self.transport.write(b"\x00")
         self._await(lambda: self.info, m.Hello(), self.connect_timeout_s, "INFO")
+        if previous is None or previous.device_id != self.info.device_id:
+            self.clock_sync.forget_rate()  # another device: the last connection's clock rate is not its
         if self.info.proto_version != m.PROTO_VERSION:
             raise DeviceError(
                 f"device at {self.transport.url!r} speaks protocol version {self.info.proto_version}, "

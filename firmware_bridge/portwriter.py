@@ -152,7 +152,8 @@ class PortWriter:
             if device_us >= 0:
                 self.counters.sent_with_deadline += 1
                 budget_us = self.max_pulse_delay_us
-                margin_us = min(self.clock_sync.uncertainty_ns / 1000.0, budget_us * DEADLINE_MARGIN_MAX)
+                margin_us = min(self.clock_sync.uncertainty_at_ns(device_us + budget_us) / 1000.0,
+                                budget_us * DEADLINE_MARGIN_MAX)
                 return self._encoder.pulse_by(seq, frame_id, device_us + budget_us - math.ceil(margin_us))
         return self._encoder.pulse(seq, frame_id)
 

@@ -58,10 +58,10 @@ def test_clock_sync_recovers_offset_and_drift(drift_ppm):
     for host_ns in (10**12 + 5 * 10**9, 10**12 + 19 * 10**9):
         dev_us = offset_us + int(host_ns * rate) // 1000
         err = abs(cs.to_host_ns(dev_us) - host_ns)
-        assert err <= cs.uncertainty_ns + 1000, (err, cs.uncertainty_ns)
-    # half the largest round trip of the best half (the fit's samples), plus a residual of tens of µs
+        assert err <= cs.uncertainty_at_ns(dev_us), (err, cs.uncertainty_at_ns(dev_us))
+    # at the newest sample of an even spread, the bound is about 2.5x the mean half-RTT of the samples used
     half_used = sorted(x.rtt_ns for x in samples)[31] / 2
-    assert half_used <= cs.uncertainty_ns < half_used + 150_000
+    assert cs.min_rtt_ns / 2 < cs.uncertainty_ns < 3 * half_used
 
 
 def test_the_uncertainty_covers_a_fit_of_asymmetric_round_trips():
@@ -80,7 +80,65 @@ def test_the_uncertainty_covers_a_fit_of_asymmetric_round_trips():
         cs.add(s)
     err = abs(cs.to_host_ns(10**9 + 8_000_000) - (10**12 + 8 * 10**9))
     assert err > cs.min_rtt_ns / 2  # what the old bound promised
-    assert err <= cs.uncertainty_ns
+    assert err <= cs.uncertainty_at_ns(10**9 + 8_000_000)
+
+
+def _burst_then_periodic(seed, rate=1.0, offset_us=12_345, n_periodic=40):
+    """A connect burst (8 exchanges 2 ms apart), then one a second: queueing mostly on the way out, as in the soak.
+
+    Yields (sample, device_us -> true host ns) for each exchange.
+    """
+    rng = random.Random(seed)
+    t0 = 10**12
+    times = [t0 + i * 2_000_000 for i in range(8)] + [t0 + 50_000_000 + k * 10**9 for k in range(1, n_periodic)]
+    for h0 in times:
+        d_up = rng.choice([20_000, 60_000, 150_000, 400_000]) + rng.randrange(30_000)
+        d_down = 20_000 + rng.randrange(30_000)
+        t1 = offset_us + int((h0 + d_up) * rate) // 1000
+        t2 = t1 + 50
+        h3 = t0 + int((t2 - offset_us) * 1000 / rate) - t0 + d_down
+        yield PingSample(h0, t1, t2, h3)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_bound_holds_after_a_connect_burst_up_to_a_second_past_the_newest_exchange(seed):
+    """The soak's late edges: 8 quick burst exchanges and one far slow one fixed the slope, and the
+    mapping ran 0.2 ms off within a second while the stated uncertainty was 80 µs."""
+    cs = ClockSync()
+    for s in _burst_then_periodic(seed):
+        cs.add(s)
+        for ahead_ns in (0, 300_000_000, 990_000_000):
+            host_ns = s.h3_ns + ahead_ns
+            dev_us = 12_345 + host_ns // 1000
+            err_ns = abs(cs.to_device_us(host_ns) - dev_us) * 1000
+            assert err_ns <= cs.uncertainty_at_ns(dev_us), (err_ns, cs.uncertainty_at_ns(dev_us))
+
+
+def test_the_connect_burst_counts_once_in_the_fit():
+    cs = ClockSync()
+    burst = list(_burst_then_periodic(0))[:8]
+    for s in burst:
+        cs.add(s)
+    assert cs.n_samples == 8  # all kept, but one group: the rate is not fitted from them
+    assert cs.drift_ppm == 0.0 and cs.min_rtt_ns == min(s.rtt_ns for s in burst)
+
+
+def test_a_reconnect_keeps_the_fitted_rate_until_another_device_answers():
+    """300 ppm fast: the next connection's first exchanges map with the last rate, not with 1."""
+    cs = ClockSync()
+    for s in _burst_then_periodic(1, rate=1 + 300e-6):
+        cs.add(s)
+    assert abs(cs.drift_ppm - 300) < 20
+    cs.reset()
+    first = next(_burst_then_periodic(2, rate=1 + 300e-6))
+    cs.add(first)
+    assert abs(cs.drift_ppm - 300) < 20
+    prior_bound = cs.uncertainty_at_ns(first.t1_us + 2_000_000)
+    cs.forget_rate()
+    cs.reset()
+    cs.add(first)
+    assert cs.drift_ppm == 0.0
+    assert cs.uncertainty_at_ns(first.t1_us + 2_000_000) > 5 * prior_bound  # a resonator's 0.5 %: ~10 ms at 2 s
 
 
 def test_clock_sync_single_sample_and_reset():

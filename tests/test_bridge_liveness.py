@@ -16,6 +16,7 @@ from types import SimpleNamespace
 import pytest
 
 from firmware_bridge import messages as m
+from firmware_bridge.clocksync import ClockSync
 from firmware_bridge.codec import FrameDecoder
 from firmware_bridge.host import SyncClient
 from firmware_bridge.linkevents import LinkCounters
@@ -213,14 +214,18 @@ def test_a_pulse_whose_ack_a_hang_held_up_is_revised_when_the_device_comes_back(
     assert c["missing_link_timeout"] == 0 and c["acked"] == 6 and c["reboots"] == 0 and c["unexpected_acks"] == 0
 
 
-class _FixedClockSync:
+class _FixedClockSync(ClockSync):
     """Device µs = host ns // 1000, with a stated uncertainty."""
 
     def __init__(self, uncertainty_ns):
-        self.uncertainty_ns = uncertainty_ns
+        super().__init__()
+        self.fixed_uncertainty_ns = uncertainty_ns
 
     def to_device_us(self, host_ns):
         return host_ns // 1000
+
+    def uncertainty_at_ns(self, device_us):
+        return self.fixed_uncertainty_ns
 
 
 class _Wire:
