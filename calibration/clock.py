@@ -94,8 +94,7 @@ def clock_report(sync, host_ns: int, span_s: float, url: str = "") -> ClockRepor
     n = int(sync.n_samples)
     sigma_ns = float(sync.uncertainty_ns)
     n_used = max(2, int(n * float(getattr(sync, "best_fraction", 1.0))))
-    # below its minimum span the bridge fixes the rate to exactly 1 (drift exactly 0.0)
-    fitted = span_s * 1e6 >= float(getattr(sync, "min_span_us", 0)) and n_used >= 3 and sync.drift_ppm != 0.0
+    fitted = bool(sync.rate_fitted)  # else the rate is a prior (1, or the last connection's)
     if fitted and span_s > 0:
         drift_sigma = 1e6 * sigma_ns * math.sqrt(12.0 / n_used) / (span_s * 1e9)
     else:

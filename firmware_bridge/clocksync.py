@@ -15,11 +15,13 @@ samples, so at device time ``x0`` the mapping is wrong by at most
 ``sum_i |w_i(x0)| * rtt_i / 2`` with ``w_i(x0) = 1/n + (x0 - x̄)(x_i - x̄)/Sxx``:
 no more than ``A + B * |x0 - x̄|`` (:meth:`ClockSync.uncertainty_at_ns`). The
 bound grows away from the samples' centre, which is where the deadline and
-the ACKs are mapped (after the newest). With the rate fixed to 1 (span too
-short to fit it) the rate of the previous connection's fit is used, and its
-own bound plus ``RATE_WANDER_PPM`` per unit of distance is added; with no
-previous rate (first connection, :meth:`ClockSync.forget_rate` for another
-device) the rate is 1 and a resonator's ``DRIFT_TOLERANCE_PPM`` is added.
+the ACKs are mapped (after the newest). Until the fitted line bounds the
+mapping a second past the newest exchange tighter than that, the rate is a
+prior and the offset comes from the quickest exchange: the rate of the
+previous connection's fit, with its own bound plus ``RATE_WANDER_PPM`` per
+unit of distance; with no previous rate (first connection, or
+:meth:`ClockSync.forget_rate` for another device) 1, with a ceramic
+resonator's ``DRIFT_TOLERANCE_PPM``.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ _HALF = 1 << 31
 DRIFT_TOLERANCE_PPM = 5000.0
 #: how far a device's rate may wander between connections (temperature), on top of the last fit's own bound
 RATE_WANDER_PPM = 20.0
+#: the rate is fitted once that bounds the mapping this far past the newest exchange tighter than the prior, µs
+COMPARE_AHEAD_US = 1_000_000
 #: the device stamps whole µs: each offset is also off by up to this, ns
 STAMP_RESOLUTION_NS = 1000
 
@@ -109,13 +113,15 @@ class ClockSync:
     best_fraction : float
         Fraction of the window, by smallest RTT, that the fit uses.
     min_span_us : int
-        Below this device-time span the drift is not fitted (rate fixed to 1).
+        Below this device-time span the rate is not fitted. Above it, the rate
+        is fitted as soon as that bounds the mapping a second past the newest
+        exchange tighter than the prior rate does (module docstring).
     min_gap_us : int
         Exchanges less than this (device time) after a group's first join it;
         the fit takes each group's quickest only.
     """
 
-    def __init__(self, window: int = 64, best_fraction: float = 0.5, min_span_us: int = 2_000_000,
+    def __init__(self, window: int = 64, best_fraction: float = 0.5, min_span_us: int = 0,
                  min_gap_us: int = 200_000):
         self.window, self.best_fraction, self.min_span_us = window, best_fraction, min_span_us
         self.min_gap_us = min_gap_us
@@ -148,6 +154,12 @@ class ClockSync:
             self._rate_prior = None
 
     @property
+    def rate_fitted(self) -> bool:
+        """Whether the device clock's rate is fitted (else taken from the last connection, or 1)."""
+        f = self._fit
+        return f is not None and f.rate_fitted
+
+    @property
     def ready(self) -> bool:
         return self._fit is not None
 
@@ -171,17 +183,17 @@ class ClockSync:
         half_rtt = np.array([s.rtt_ns / 2 + STAMP_RESOLUTION_NS for s in best])
         dev_ref, host_ref = int(dev_mid[0]), int(host_mid[0])
         x, y = dev_mid - dev_ref, host_mid - host_ref
-        centre = float(x.mean())
-        sxx = float(np.sum((x - centre) ** 2))
-        fitted = len(best) >= 3 and np.ptp(x) >= self.min_span_us
-        if fitted:
-            slope, intercept = np.polyfit(x, y, 1)
-            per_us = float(np.sum(np.abs(x - centre) * half_rtt)) / sxx  # also the slope's own bound
-        else:
-            slope, per_us = self._rate_prior or (1000.0, DRIFT_TOLERANCE_PPM * 1e-3)  # ns per µs
-            intercept = float(np.mean(y - slope * x))
-        return _Fit(dev_ref, host_ref, float(slope), float(intercept), centre, float(half_rtt.mean()), per_us,
-                    int(x.max()), bool(fitted), min(s.rtt_ns for s in samples), len(best))
+        # the quickest exchange alone gives the offset at the prior rate (a slower one would only add its error)
+        slope, per_us = self._rate_prior or (1000.0, DRIFT_TOLERANCE_PPM * 1e-3)  # ns per µs
+        fit = _Fit(dev_ref, host_ref, slope, float(y[0]), 0.0, float(half_rtt[0]), per_us, int(x.max()), False,
+                   min(s.rtt_ns for s in samples), 1)
+        if len(best) >= 2 and np.ptp(x) > self.min_span_us:
+            fitted = _line_fit(x, y, half_rtt)._replace(dev_ref_us=dev_ref, host_ref_ns=host_ref,
+                                                        min_rtt_ns=fit.min_rtt_ns)
+            ahead_us = float(x.max()) + COMPARE_AHEAD_US  # where the next deadlines fall
+            if _bound(fitted, ahead_us) <= _bound(fit, ahead_us):
+                return fitted
+        return fit
 
     def to_host_ns(self, device_us: int, epoch: int | None = None) -> int:
         """Host monotonic ns at device time ``device_us`` (unwrapped); -1 before the first sample.
@@ -214,7 +226,7 @@ class ClockSync:
         f = self._fit
         if f is None:
             return float("inf")
-        return f.bound_at_centre_ns + f.bound_ns_per_us * abs(device_us - f.dev_ref_us - f.centre_us)
+        return _bound(f, device_us - f.dev_ref_us)
 
     @property
     def uncertainty_ns(self) -> float:
@@ -240,6 +252,24 @@ class ClockSync:
             return float("nan")
         dev_us = f.dev_ref_us + (host_ns - f.host_ref_ns - f.intercept_ns) / f.ns_per_us
         return dev_us * 1000.0 - host_ns
+
+
+def _line_fit(x, y, half_rtt) -> _Fit:
+    """Least-squares line of host ``y`` (ns) on device ``x`` (µs, both relative), with its bound (module doc).
+
+    x, y, half_rtt : ndarray, shape (n_used,)
+    """
+    slope, intercept = np.polyfit(x, y, 1)
+    centre = float(x.mean())
+    sxx = float(np.sum((x - centre) ** 2))
+    per_us = float(np.sum(np.abs(x - centre) * half_rtt)) / sxx  # also the slope's own bound
+    return _Fit(0, 0, float(slope), float(intercept), centre, float(half_rtt.mean()), per_us, int(x.max()), True,
+                -1, len(x))
+
+
+def _bound(f: _Fit, x_us: float) -> float:
+    """The fit's bound at ``x_us`` (relative to its ``dev_ref_us``), ns."""
+    return f.bound_at_centre_ns + f.bound_ns_per_us * abs(x_us - f.centre_us)
 
 
 def _quickest_per_group(samples: list[PingSample], min_gap_us: int) -> list[PingSample]:

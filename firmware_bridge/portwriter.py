@@ -48,8 +48,8 @@ PING_HANDOFF_NS = 100_000_000
 PING_WINDOW = (0.55, 0.85)
 #: "between_frames" (PINGs alone, between pulses) or "with_pulse" (the next pulse write carries it)
 PING_MODE = "between_frames"
-#: the deadline gives up at most this fraction of ``max_pulse_delay_us`` to the clock mapping's uncertainty
-DEADLINE_MARGIN_MAX = 0.5
+#: PING period while the clock sync has no fitted rate (after a connect), ns
+RATE_FIT_PING_INTERVAL_NS = 250_000_000
 _DELIMITER = b"\x00"
 
 
@@ -97,7 +97,7 @@ class PortWriter:
         """A new conversation (call with :attr:`lock` held): no torn frame, no PING request, PINGs afresh."""
         self._torn, self._ping_request = False, -1
         self.ping_h0.clear()
-        self._next_ping_ns = now_ns + self.ping_interval_ns
+        self._next_ping_ns = now_ns + self._ping_interval_ns()
         self.write_error = None
 
     # --- the loop thread's path ---------------------------------------------------------
@@ -152,8 +152,8 @@ class PortWriter:
             if device_us >= 0:
                 self.counters.sent_with_deadline += 1
                 budget_us = self.max_pulse_delay_us
-                margin_us = min(self.clock_sync.uncertainty_at_ns(device_us + budget_us) / 1000.0,
-                                budget_us * DEADLINE_MARGIN_MAX)
+                # an uncertainty past the budget puts the deadline before present: refused LATE, never late
+                margin_us = min(self.clock_sync.uncertainty_at_ns(device_us + budget_us) / 1000.0, 2.0 * budget_us)
                 return self._encoder.pulse_by(seq, frame_id, device_us + budget_us - math.ceil(margin_us))
         return self._encoder.pulse(seq, frame_id)
 
@@ -208,10 +208,17 @@ class PortWriter:
         if not self.lock.acquire(False):
             return  # the loop thread is writing a pulse: next wake-up
         try:
-            self._next_ping_ns = now_ns + self.ping_interval_ns
+            self._next_ping_ns = now_ns + self._ping_interval_ns()
             self.send_locked(m.Ping(self._next_token()))
         finally:
             self.lock.release()
+
+    def _ping_interval_ns(self) -> int:
+        """Until the clock rate is fitted, PING every ``RATE_FIT_PING_INTERVAL_NS`` (the deadline's margin
+        shrinks as soon as the fit has its span), then every ``ping_interval_ns``."""
+        if self.clock_sync.rate_fitted:
+            return self.ping_interval_ns
+        return min(self.ping_interval_ns, RATE_FIT_PING_INTERVAL_NS)
 
     def _next_token(self) -> int:
         self._token = (self._token + 1) & 0xFFFFFFFF
@@ -251,7 +258,7 @@ class PortWriter:
             return
         if now_ns < self._next_ping_ns:
             return
-        self._next_ping_ns = now_ns + self.ping_interval_ns
+        self._next_ping_ns = now_ns + self._ping_interval_ns()
         token = self._next_token()
         if now_ns - self._last_pulse_ns < PING_HANDOFF_NS:
             self._ping_request_ns = now_ns

@@ -152,3 +152,17 @@ def test_clock_sync_single_sample_and_reset():
     assert cs.n_samples == 1
     cs.reset()
     assert not cs.ready
+
+
+def test_before_the_rate_is_fitted_the_quickest_exchange_alone_gives_the_offset():
+    """A second exchange 30 ms slow on the way up must not drag the offset by 15 ms (the soak's -7.4 ms)."""
+    cs = ClockSync()
+    quick = PingSample(10**12, 5_000, 5_000, 10**12 + 100_000)  # 50 µs each way: device 5,000 µs = host 1e12 + 50 µs
+    slow = PingSample(10**12 + 10**9, 1_005_000 + 30_000, 1_005_000 + 30_000, 10**12 + 10**9 + 30_100_000)
+    cs.add(quick)
+    cs.add(slow)
+    assert not cs.rate_fitted
+    dev_us = 1_500_000
+    true_host_ns = 10**12 + 50_000 + (dev_us - 5_000) * 1000
+    err_ns = abs(cs.to_host_ns(dev_us) - true_host_ns)
+    assert err_ns <= 60_000 and err_ns <= cs.uncertainty_at_ns(dev_us)

@@ -237,8 +237,12 @@ class _Wire:
         return len(data)
 
 
-@pytest.mark.parametrize("uncertainty_ns, margin_us", [(300_000, 300), (300_001, 301), (1e9, 2000), (float("inf"), 2000)])
-def test_the_deadline_gives_the_clock_mapping_uncertainty_up_to_half_the_budget(uncertainty_ns, margin_us):
+@pytest.mark.parametrize("uncertainty_ns, margin_us", [(300_000, 300), (300_001, 301), (3_999_000, 3999),
+                                                     (1e9, 8000), (float("inf"), 8000)])
+def test_the_deadline_gives_the_clock_mapping_its_uncertainty_and_past_the_budget_is_before_present(uncertainty_ns,
+                                                                                                     margin_us):
+    """An uncertainty larger than the 4 ms budget puts the deadline before present: the device refuses the
+    pulse (LATE) rather than make an edge that may be late (a fresh connection's first exchange was slow)."""
     wire = _Wire()
     writer = PortWriter(wire, SimpleNamespace(now_ns=lambda: 7_000_000_000), _FixedClockSync(uncertainty_ns),
                         PulseLedger(), LinkCounters(), 10**9, max_pulse_delay_us=4000)
@@ -320,3 +324,16 @@ def test_fw_host_hang_and_reboot_nothing_late_nothing_unlogged(fw_host_binary, t
         wrote = max(w for w in writes_us if w <= edge + 1)
         assert edge - wrote <= 4000 + 2 * unc_us + 200, (edge - wrote, unc_us)
     assert {p.status for p in missing} <= {S.LINK_TIMEOUT, S.NO_ACK, S.LATE, S.REBOOTED}
+
+
+def test_pings_come_faster_until_the_clock_rate_is_fitted():
+    from firmware_bridge.clocksync import PingSample
+    from firmware_bridge.portwriter import RATE_FIT_PING_INTERVAL_NS
+    sync = ClockSync()
+    writer = PortWriter(_Wire(), SimpleNamespace(now_ns=lambda: 0), sync, PulseLedger(), LinkCounters(), 10**9,
+                        max_pulse_delay_us=4000)
+    assert writer._ping_interval_ns() == RATE_FIT_PING_INTERVAL_NS
+    for k in range(16):  # 0.3 s apart, equally quick: the fit takes the first 8, 2.1 s apart
+        h0 = 10**12 + k * 300_000_000
+        sync.add(PingSample(h0, h0 // 1000 + 50, h0 // 1000 + 50, h0 + 100_000))
+    assert sync.rate_fitted and writer._ping_interval_ns() == 10**9
