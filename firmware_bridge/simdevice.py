@@ -84,7 +84,7 @@ class SimDevice:
         Host monotonic time at which the device boots.
     """
 
-    FW_VERSION = (0, 3, 0)
+    FW_VERSION = (0, 3, 1)
 
     def __init__(self, params: SimDeviceParams, boot_host_ns: int):
         self.params = params
@@ -283,7 +283,7 @@ class SimDevice:
         self._pulse(msg, seq, 0, msg.deadline_us, now_ns)
 
     def _pulse(self, msg, seq: int, width_us: int, deadline_us: int | None, now_ns: int) -> None:
-        """Schedule and ACK a frame pulse, or refuse it with one ERROR (never rate limited)."""
+        """Schedule and ACK a frame pulse, or refuse it with one ERROR (never rate limited) and the latest ACK_MASK."""
         self._pulse_since_heartbeat = True
         width = width_us or self.config.pulse_width_us
         now_us = self.device_us(now_ns)
@@ -305,6 +305,8 @@ class SimDevice:
             code = 0
         if code:
             self._send(m.Error(code, msg.TYPE, seq), now_ns)
+            if self._last_ack_mask is not None:  # 0.3.1: a run of refusals still reports the latest edges
+                self._send(self._last_ack_mask, now_ns)
             return
         self.stopped = False
         pulse = PinPulse(msg.frame_id, start, start + width)

@@ -192,6 +192,24 @@ def test_a_lost_ack_before_a_run_of_refusals_is_settled_by_the_repeat_after_a_he
     assert c["ack_mask_repeats"] >= 1 and c["unexpected_acks"] == 0
 
 
+def test_without_heartbeats_the_repeat_after_each_refusal_settles_a_lost_ack():
+    """Firmware 0.3.1: each refusal is followed by the latest ACK_MASK again, so frame 1's lost ACK_MASK
+    is settled by the first LATE after it, with no HEARTBEAT at all."""
+    tr = _LosesAckMasks("sim://")
+    tr.lose = {1}
+    with SyncClient(tr, config=m.Config(heartbeat_ms=0)) as client:
+        assert client.info.fw_patch >= 1
+        assert client.send_pulse(1) is S.SENT
+        for k in range(2, 6):
+            client.send_pulse(k, presented_ns=time.monotonic_ns() - 10_000_000)  # refused LATE
+        assert wait_for(lambda: accounted(client) == 5)
+        acks = client.drain_acks()
+        c = client.counters()
+    assert [a.frame_id for a in acks] == [1] and acks[0].device_us == tr.device.pin_log[0].start_us
+    assert c["missing_late"] == 4 and c["missing_no_ack"] == 0 and c["heartbeats"] == 0
+    assert c["ack_mask_repeats"] >= 3 and c["unexpected_acks"] == 0
+
+
 def test_a_pulse_whose_ack_a_hang_held_up_is_revised_when_the_device_comes_back():
     """Frame 5 fires, its ACK_MASK is lost, the device hangs 1 s: the host logs frame 5 link_timeout and
     reconnects; the device (not rebooted) repeats its latest ACK_MASK, so frame 5 is revised to ACKED."""

@@ -171,12 +171,16 @@ def test_queued_pulses_start_10us_after_the_previous(device):
     _configure(device, pulse_width_us=5000)  # longer than a PULSE takes on the wire: they queue
     for i in range(6):
         device.send(m.Pulse(100 + i, 0))
-    device.wait_for(m.AckMask, count=5)
     device.wait_for(m.Error)
-    acks, errors = device.of(m.AckMask), device.of(m.Error)
-    assert len(acks) == 5 and errors and errors[0].code == m.ErrorCode.BUSY
-    assert [b.t_us - a.t_us for a, b in zip(acks, acks[1:])] == [5010] * 4
     rises = [c for c, level in device.wait_edges(10) if level == 1]
+    device.wait_for(m.AckMask, count=5)
+    everything, errors = device.of(m.AckMask), device.of(m.Error)
+    acks = [a for k, a in enumerate(everything) if a not in everything[:k]]
+    # 0.3.1: the BUSY is followed by the latest ACK_MASK again (frame 100's, if its edge came first)
+    assert len(everything) - len(acks) <= 1 and all(a == acks[0] for a in everything if everything.count(a) > 1)
+    assert [a.frame_id for a in acks] == list(range(100, 105))
+    assert errors and errors[0].code == m.ErrorCode.BUSY
+    assert [b.t_us - a.t_us for a, b in zip(acks, acks[1:])] == [5010] * 4
     # the ACK times above are exact; a simulated edge lags by up to one instruction (EDGE_JITTER_CYCLES)
     assert [b - a for a, b in zip(rises, rises[1:])] == pytest.approx([5010 * CYCLES_PER_US] * 4, abs=EDGE_JITTER_CYCLES)
 

@@ -125,7 +125,8 @@ static void test_masks_of_pulses(void)
     td_stop(&td);
 }
 
-/* Refused pulses (LATE, BAD_ARG, BUSY) produce no edge and no bit. */
+/* Refused pulses (LATE, BAD_ARG, BUSY) produce no edge and no bit; each
+ * refusal is followed by the latest ACK_MASK again (0.3.1). */
 static void test_refused_pulses_stay_clear(void)
 {
     testdev_t td;
@@ -150,7 +151,10 @@ static void test_refused_pulses_stay_clear(void)
     CHECK_EQ(td_edges(&td, t, l, 32), 16);
     int at = 0;
     check_ack_mask(&td, &at, 1u, t[0], 0u, 0u);
+    check_ack_mask(&td, &at, 1u, t[0], 0u, 0u); /* again after the LATE */
+    check_ack_mask(&td, &at, 1u, t[0], 0u, 0u); /* again after the BAD_ARG */
     check_ack_mask(&td, &at, 4u, t[2], t[0], 4u); /* frames 3, 2 refused: only frame 1 */
+    check_ack_mask(&td, &at, 4u, t[2], t[0], 4u); /* again after the BUSY, before frame 10's edge */
     for (uint32_t f = 10u; f <= 14u; f++)
         CHECK(td_find(&td, MSG_ACK_MASK, &at) != 0);
     /* bit 0 frame 15 (BUSY) clear, bits 1-5 frames 14-10, bit 11 frame 4, bit 14 frame 1 */

@@ -1,9 +1,10 @@
-/* test_ack_repeat.c - the ACK_MASK repeat at HEARTBEATs (firmware 0.3.0):
+/* test_ack_repeat.c - the ACK_MASK repeats (firmware 0.3.0, 0.3.1):
  * right after a HEARTBEAT the device sends its latest ACK_MASK again (same
  * body, next seq) when the history is valid and a PULSE / PULSE_BY arrived
- * since the previous HEARTBEAT, so an ACK_MASK lost before a run of refused
- * pulses (which send none) is still settled. Idle: no repeat; nothing fired
- * since boot: no repeat; the repeat never changes the history. */
+ * since the previous HEARTBEAT, and (0.3.1) right after each refusal, so an
+ * ACK_MASK lost in a run of refused pulses is still settled. Idle: no
+ * repeat; nothing fired since boot: no repeat; a repeat never changes the
+ * history. */
 #include <string.h>
 
 #include "../src/core/le.h"
@@ -111,8 +112,9 @@ static void test_repeat_while_pulses_flow(void)
 }
 
 /* (c) after fired pulses, only refused ones (PULSE_BY past its deadline:
- * ERROR LATE): each HEARTBEAT repeats the last fired pulse's ACK_MASK; the
- * next fired pulse's history still holds frames 1 and 2 only. */
+ * ERROR LATE): each ERROR and each HEARTBEAT is followed by the last fired
+ * pulse's ACK_MASK; the next fired pulse's history still holds frames 1 and
+ * 2 only. */
 static void test_repeat_through_refused_pulses(void)
 {
     testdev_t td;
@@ -131,11 +133,21 @@ static void test_repeat_through_refused_pulses(void)
     }
     CHECK_EQ(td_count(&td, MSG_ERROR), 30);
     CHECK_EQ(td.fw.n.pulses_late, 30u);
+    int errors = 0;
+    for (int i = 0; i + 1 < td.nreplies; i++) {
+        if (td.replies[i].type != MSG_ERROR)
+            continue;
+        const reply_t *r = &td.replies[i + 1];
+        CHECK(r->type == MSG_ACK_MASK && r->seq == (uint8_t)(td.replies[i].seq + 1u));
+        CHECK(r->body_len == BODY_ACK_MASK && memcmp(r->body, last, BODY_ACK_MASK) == 0);
+        errors++;
+    }
+    CHECK_EQ(errors, 30);
     int at = 1;
     for (int k = 0; k < 3; k++)
         check_repeat(&td, &at, last);
     CHECK_EQ(td_count(&td, MSG_HEARTBEAT), 4);
-    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 5);
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 35);
     td_pulse(&td, 33u, 0);
     td_run(&td, 2000, 10);
     uint32_t t[8];

@@ -53,7 +53,7 @@ static void test_default_width_and_range(void)
     uint8_t l[8];
     CHECK_EQ(td_edges(&td, t, l, 8), 2);
     CHECK_EQ(t[1] - t[0], 1000u);
-    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 1);
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 3); /* frame 1's, then again after each refusal (0.3.1) */
     int at = 0;
     const reply_t *e1 = td_find(&td, MSG_ERROR, &at);
     const reply_t *e2 = td_find(&td, MSG_ERROR, &at);
@@ -191,7 +191,11 @@ static void test_pulse_by_deadline(void)
     at = 0;
     const reply_t *ack = td_find(&td, MSG_ACK_MASK, &at);
     CHECK(ack && le_get_u32(ack->body) == 2u);
-    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 1);
+    CHECK_EQ(td_count(&td, MSG_ACK_MASK), 3); /* frame 2's, then again after each LATE (0.3.1) */
+    for (int k = 0; k < 2; k++) {
+        const reply_t *again = td_find(&td, MSG_ACK_MASK, &at);
+        CHECK(again && ack && memcmp(again->body, ack->body, BODY_ACK_MASK) == 0);
+    }
     uint32_t t[8];
     uint8_t l[8];
     CHECK_EQ(td_edges(&td, t, l, 8), 2);

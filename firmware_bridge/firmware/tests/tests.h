@@ -22,7 +22,7 @@ typedef struct reply {
     uint8_t body_len;
 } reply_t;
 
-#define TD_MAX_REPLIES 64
+#define TD_MAX_REPLIES 128
 
 typedef struct testdev {
     fw_t fw;

@@ -85,8 +85,9 @@ static void fw_on_hello(fw_t *fw)
 }
 
 /* PULSE and PULSE_BY: schedule the frame pulse (its ACK_MASK follows its
- * leading edge, fw_output.c), or refuse it (ERROR, one per pulse); either
- * way the next HEARTBEAT repeats the latest ACK_MASK. PULSE_BY
+ * leading edge, fw_output.c), or refuse it (ERROR, one per pulse, then the
+ * latest ACK_MASK again: 0.3.1); either way the next HEARTBEAT repeats the
+ * latest ACK_MASK. PULSE_BY
  * carries a deadline in this device's clock, which the host knows only after
  * a CONFIG since boot. */
 static void fw_pulse(fw_t *fw, uint8_t type, uint8_t seq, uint32_t frame_id, uint32_t width,
@@ -100,6 +101,7 @@ static void fw_pulse(fw_t *fw, uint8_t type, uint8_t seq, uint32_t frame_id, uin
         if (err == ERR_LATE)
             fw->n.pulses_late++;
         fw_send_refusal(fw, err, type, seq);
+        fw_out_ack_mask_again(fw); /* a run of refusals still reports the latest edges */
         return;
     }
     fw->flags &= (uint8_t)~STATUS_STOPPED;

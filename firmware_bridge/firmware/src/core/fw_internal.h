@@ -54,8 +54,10 @@ uint8_t fw_out_pulse(fw_t *fw, uint32_t frame_id, uint32_t width_us, const uint3
 void fw_out_barcode_poll(fw_t *fw);
 /* Right after a HEARTBEAT: the latest ACK_MASK sent again (same body, next
  * seq) if the history is valid and a PULSE / PULSE_BY arrived (any outcome)
- * since the previous HEARTBEAT, so an ACK_MASK lost before a run of refused
- * pulses (which send none) is still settled. Never changes the history. */
+ * since the previous HEARTBEAT, so an ACK_MASK lost before a pause in the
+ * pulses is still settled. Never changes the history. */
 void fw_out_ack_repeat(fw_t *fw);
+/* Send the latest ACK_MASK again now (after a refusal), if any edge since boot. */
+void fw_out_ack_mask_again(fw_t *fw);
 
 #endif

@@ -54,6 +54,12 @@ static void fw_out_ack_mask(fw_t *fw, uint32_t frame, uint32_t t_us)
     fw_out_send_ack_mask(fw);
 }
 
+void fw_out_ack_mask_again(fw_t *fw)
+{
+    if (fw->hist_valid)
+        fw_out_send_ack_mask(fw); /* the history unchanged */
+}
+
 void fw_out_ack_repeat(fw_t *fw)
 {
     uint8_t due = fw->hist_valid && fw->hb_pulse_seen;
