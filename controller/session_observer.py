@@ -25,6 +25,7 @@ import threading
 
 from controller.session_log import SessionLog
 from controller.session_trials import create_table, store_trial
+from firmware_bridge.linkevents import LinkEventKind
 
 logger = logging.getLogger("controller.session")
 
@@ -101,6 +102,13 @@ class ObservedSessionLog(SessionLog):
                            "the original file", self.path, path, exc.strerror or exc)
 
 
+#: link event kind (firmware_bridge.linkevents) -> (log level, words)
+_LINK_WORDS = {LinkEventKind.CONNECT.value: (logging.INFO, "connected"),
+               LinkEventKind.DISCONNECT.value: (logging.WARNING, "disconnected"),
+               LinkEventKind.TIMEOUT.value: (logging.WARNING, "stopped answering"),
+               LinkEventKind.REBOOT.value: (logging.WARNING, "rebooted")}
+
+
 def describe(kind: str, frame_id, detail: dict, path) -> None:
     """Log one session event in words (the observer thread's only output)."""
     at = f"frame {frame_id}" if frame_id is not None else "-"
@@ -117,10 +125,12 @@ def describe(kind: str, frame_id, detail: dict, path) -> None:
                     detail.get("frames"), detail.get("dropped"), path)
     elif kind == "stall":
         logger.warning("injected stall of %s ms at %s", detail.get("ms"), at)
-    elif kind == "device_disconnect":
-        logger.warning("sync device %s disconnected (%s)", detail.get("url"), detail.get("count"))
-    elif kind == "device_connect":
-        logger.info("sync device %s reconnected (%s)", detail.get("url"), detail.get("count"))
+    elif kind in _LINK_WORDS:
+        level, words = _LINK_WORDS[kind]
+        why = detail.get("detail")
+        where = f" at frame {frame_id}" if frame_id is not None else ""
+        logger.log(level, "sync device %s %s%s%s", detail.get("url"), words, where,
+                   f": {why}" if why else "")
     elif kind == "error":
         logger.error("session error at %s: %s: %s", at, detail.get("type"), detail.get("message"))
     else:
