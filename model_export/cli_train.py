@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--markers", help="C3D map body=M1+M2+M3,head=...,left_foot=...,right_foot=...")
     add_bvh_options(p)
     p.add_argument("--fps", type=float, help="resample the data to this frame rate")
+    p.add_argument("--mirror", action="store_true",
+                   help="also train on the left-right mirror image of the data (no net turn)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoints in --out")
     p.add_argument("--checkpoint-every", type=int, default=10, metavar="EPOCHS")
     p.add_argument("--baseline-epochs", type=int, help="epochs of the static RBMs (default: --epochs)")
@@ -106,6 +108,9 @@ def main(argv: list[str]) -> int:
     commit = code_commit()                  # the code as training starts
     datasets = [load_any(p, segments=args.segments, markers=args.markers, fps=args.fps,
                          bvh_units=args.bvh_units, bvh_up=args.bvh_up) for p in args.data]
+    if args.mirror:
+        from model_export.mirror import mirror_data
+        datasets += [mirror_data(d) for d in datasets]
     data = prepare_training_data(datasets, args.norm, args.order)
     configs = _configs(args)
     progress = not args.no_progress
