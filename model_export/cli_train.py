@@ -108,10 +108,7 @@ def main(argv: list[str]) -> int:
     commit = code_commit()                  # the code as training starts
     datasets = [load_any(p, segments=args.segments, markers=args.markers, fps=args.fps,
                          bvh_units=args.bvh_units, bvh_up=args.bvh_up) for p in args.data]
-    if args.mirror:
-        from model_export.mirror import mirror_data
-        datasets += [mirror_data(d) for d in datasets]
-    data = prepare_training_data(datasets, args.norm, args.order)
+    data = prepare_training_data(datasets, args.norm, args.order, mirror=args.mirror)
     configs = _configs(args)
     progress = not args.no_progress
     try:

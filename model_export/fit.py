@@ -24,6 +24,7 @@ import numpy as np
 from model_export import normalize
 from model_export.baselines import ARModel, NearestNeighbour, fit_ar
 from model_export.inference import layer1_hidden_history
+from model_export.mirror import mirror_data
 from model_export.params import CRBMModel, CRBMParams, load_model, save_model
 from model_export.training import TrainConfig, train_layer
 from vpigeon.errors import ModelError
@@ -106,7 +107,8 @@ def innovation_std(frames_norm: np.ndarray, starts: np.ndarray, order: int,
     return np.clip(resid, 1e-3, 1.0)
 
 
-def prepare_training_data(datasets, norm: str = "zscore", order: int = 12) -> TrainingData:
+def prepare_training_data(datasets, norm: str = "zscore", order: int = 12,
+                          mirror: bool = False) -> TrainingData:
     """Concatenate containers, drop incomplete frames, normalise.
 
     Parameters
@@ -120,13 +122,17 @@ def prepare_training_data(datasets, norm: str = "zscore", order: int = 12) -> Tr
         part has unit size; ``sqrt`` by its square root.
     order : int
         AR order of the innovation scale (the model's order).
+    mirror : bool
+        Also train on each container's left-right mirror image
+        (:func:`model_export.mirror.mirror_data`); ``data_hash`` stays the
+        hash of ``datasets`` as given.
     """
     fps = {float(d.fps) for d in datasets}
     if len(fps) != 1:
         raise ModelError(f"training files have different frame rates {sorted(fps)}",
                          hint="resample with --fps")
     pieces = []
-    for d in datasets:
+    for d in list(datasets) + ([mirror_data(d) for d in datasets] if mirror else []):
         pieces += [d.frames[a:b] for a, b in complete_runs(d.mask, d.sequence_starts)]
     if not pieces:
         raise ModelError("no complete frames in the training data")

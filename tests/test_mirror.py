@@ -58,8 +58,10 @@ def test_mirrored_container_integrates_to_the_mirrored_walk(walk):
 def test_data_with_its_mirror_has_no_net_turn(walk):
     runs = [walk.frames[a:b] for a, b in walk.sequence_bounds()]
     assert abs(np.mean(mean_turn_rates(runs, walk.fps))) > 0.1  # this walk turns one way
-    data = prepare_training_data([walk, mirror.mirror_data(walk)])
+    data = prepare_training_data([walk], mirror=True)
     heading_change = data.frames_norm[:, 3] * data.std[3] + data.mean[3]
     assert data.mean[3] == pytest.approx(0.0, abs=1e-12)
     assert data.mean[1] == pytest.approx(0.0, abs=1e-9)
-    assert len(heading_change) == 2 * len(prepare_training_data([walk]).frames_norm)
+    plain = prepare_training_data([walk])
+    assert len(heading_change) == 2 * len(plain.frames_norm)
+    assert data.data_hash == plain.data_hash  # the hash names the data given, not the augmentation
