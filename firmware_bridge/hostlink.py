@@ -42,6 +42,27 @@ CLOCK_JUMP_NS = 1_000_000_000
 _PULSE_TYPES = (m.Pulse.TYPE, m.PulseBy.TYPE)
 
 
+def read_timeout_s(ping_due_s: float, liveness_left_ns: int | None) -> float:
+    """The reader's next read timeout, s: short while a PING or the liveness deadline is near.
+
+    Two values only (a serial port's timeout change is a tcsetattr): a PING is at
+    most ``PING_POLL_S`` late, and a silent device is declared down at most
+    ``PING_POLL_S`` after its liveness deadline (with ``READ_TIMEOUT_S`` alone, up
+    to 50 ms after: a 324 ms hang against a 300 ms liveness went unnoticed).
+
+    Parameters
+    ----------
+    ping_due_s : float
+        Seconds until the next PING is due (<= 0: due now).
+    liveness_left_ns : int or None
+        Nanoseconds until the device has been silent for the liveness timeout;
+        None when liveness is not checked.
+    """
+    near = ping_due_s < READ_TIMEOUT_S or (liveness_left_ns is not None
+                                          and liveness_left_ns < READ_TIMEOUT_S * 1e9)
+    return PING_POLL_S if near else READ_TIMEOUT_S
+
+
 class DeviceSilentError(DisconnectedError):
     """Nothing valid arrived from the device for the liveness timeout (a hung device, a dead link)."""
 
@@ -163,9 +184,9 @@ class Link:
                 self._lose(gen, exc, PulseStatus.DISCONNECTED, LinkEventKind.DISCONNECT)
 
     def _serve_once(self, gen: int) -> None:
-        # two timeouts only (a serial port's timeout change is a tcsetattr): a PING is at most 5 ms late
-        due_s = self.writer.ping_due_in_s(self.clock.now_ns())
-        got = self._read_once(READ_TIMEOUT_S if due_s >= READ_TIMEOUT_S else PING_POLL_S)
+        now = self.clock.now_ns()
+        left_ns = self._last_rx_ns + self.liveness_ns - now if self.liveness_ns else None
+        got = self._read_once(read_timeout_s(self.writer.ping_due_in_s(now), left_ns))
         if self.writer.write_error is not None:
             raise self.writer.write_error
         now = self.clock.now_ns()
