@@ -136,8 +136,9 @@ ISR(TIMER1_COMPA_vect)
         /* Too late for the timer (this ISR ran after the next edge's time):
          * make the edge now, in software, and go on with the one after. */
         TCCR1C = _BV(FOC1A); /* OC1A register = level, for the next connection */
-        TCCR1A = 0;
         level = e->level;
+        pin_mirror(level); /* PORTB1 first: once OC1A lets go the pin follows it (no glitch) */
+        TCCR1A = 0;
         g_late_edges++;
     }
     g_wake = 1;

@@ -15,7 +15,7 @@
  * 0.2.1: ACK sent once the leading edge happened, not when scheduled. */
 #define FW_VERSION_MAJOR 0u
 #define FW_VERSION_MINOR 3u /* 0.3: ACK_MASK replaces ACK: each acknowledgement records which of the 32 previous frame ids produced an edge */
-#define FW_VERSION_PATCH 1u /* 0.3.1: each refusal is followed by the latest ACK_MASK again */
+#define FW_VERSION_PATCH 2u /* 0.3.1: each refusal is followed by the latest ACK_MASK again; 0.3.2 (AVR): an edge made in software after a missed compare match no longer glitches back for a few cycles */
 
 #define FW_PULSE_MIN_US 10u
 #define FW_PULSE_MAX_US 60000u
