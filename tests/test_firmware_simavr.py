@@ -293,13 +293,28 @@ def test_sync_client_drives_the_simulated_avr_at_120hz(simavr_binary, tmp_path):
         edges = dev.edges()
         rises = [c for c, level in edges if level == 1]
         falls = [c for c, level in edges if level == 0]
-        assert len(rises) == 60 and edges[-1][1] == 0  # STOP on close: output idle
+        assert len(rises) == 60 and edges[-1][1] == 0, _edges_against_acks(edges, acks)  # STOP: idle
         assert all(abs((f - r) - 2000 * CYCLES_PER_US) <= EDGE_JITTER_CYCLES for r, f in zip(rises, falls))
         offsets = [r / CYCLES_PER_US - a.device_us for r, a in zip(rises, acks)]
         assert max(offsets) - min(offsets) <= 1.0
     finally:
         dev.proc.terminate()
         dev.proc.wait(10)
+
+
+def _edges_against_acks(edges: list, acks: list) -> str:
+    """What to look at when the pin and the ACKs disagree: the shortest gaps, rises no ACK names."""
+    gaps = sorted((b[0] - a[0], a, b) for a, b in zip(edges, edges[1:]))[:4]
+    rises = [c / CYCLES_PER_US for c, level in edges if level == 1]
+    acked_us = [a.device_us for a in acks]
+
+    def named(offset: float) -> list:  # rises (cycle) that no ACK names, device clock = cycles - offset
+        return [r * CYCLES_PER_US for r in rises
+                if min((abs(r - offset - t) for t in acked_us), default=1e18) > 2.0]
+    offsets = [r - t for r in rises[:3] for t in acked_us[:3]] or [0.0]
+    stray = min((named(o) for o in offsets), key=len)
+    return (f"{len(edges)} edges for {len(acks)} ACKs; shortest gaps (cycles, edge, next) {gaps}; "
+            f"rises no ACK names (cycle) {stray[:8]}; last edges {edges[-4:]}")
 
 
 def test_barcode_encodes_the_pulse_count(device):
