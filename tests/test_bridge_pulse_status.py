@@ -165,6 +165,14 @@ def test_a_pty_whose_reader_never_reads_is_would_block_and_recovers(fw_host_bina
         dev.stop()
 
 
+def _lock_free(lock) -> bool:
+    """True when nobody holds ``lock`` (taken and released at once)."""
+    if not lock.acquire(False):
+        return False
+    lock.release()
+    return True
+
+
 def test_send_pulse_keeps_no_allocation_beyond_the_call(fw_host_binary, tmp_path):
     """SENT pulses into a pty (device stopped, so the reader thread is idle): no traced growth.
 
@@ -180,7 +188,13 @@ def test_send_pulse_keeps_no_allocation_beyond_the_call(fw_host_binary, tmp_path
         assert wait_for(lambda: client.counters()["acked"] == 200)
         client.drain_acks()
         os.kill(dev.proc.pid, signal.SIGSTOP)
+        # the reader still PINGs the stopped device (every 250 ms until the clock's rate is
+        # fitted), holding the port's write lock meanwhile: start right after one has left
+        pings = client.counters()["pings_sent"]
+        assert wait_for(lambda: client.counters()["pings_sent"] > pings, 5)
+        assert wait_for(lambda: _lock_free(client.link.writer.lock), 5)
         statuses, growth = [S.NONE] * 900, [0, 0, 0]
+        t0 = time.monotonic()
         try:
             gc.collect()
             tracemalloc.start()
@@ -193,7 +207,8 @@ def test_send_pulse_keeps_no_allocation_beyond_the_call(fw_host_binary, tmp_path
             tracemalloc.stop()
         finally:
             os.kill(dev.proc.pid, signal.SIGCONT)
-        assert statuses == [S.SENT] * 900
+        window_s = time.monotonic() - t0
+        assert statuses == [S.SENT] * 900, f"{window_s:.3f} s after a PING: {sorted(set(statuses))}"
         # one retained 16-byte object per call would be 4.8 kB in each window
         assert min(growth) < 1024, growth
     finally:
