@@ -232,9 +232,7 @@ class ClockSync:
     def uncertainty_ns(self) -> float:
         """:meth:`uncertainty_at_ns` at the newest sample the fit uses, ns (inf before any sample)."""
         f = self._fit
-        if f is None:
-            return float("inf")
-        return self.uncertainty_at_ns(f.dev_ref_us + f.newest_us)
+        return _bound(f, f.newest_us) if f is not None else float("inf")
 
     @property
     def drift_ppm(self) -> float:

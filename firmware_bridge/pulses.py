@@ -309,13 +309,13 @@ class PulseLedger:
         before it are older still), so it costs nothing once a link loss is
         more than ``bits`` frames back.
         """
-        hits = None
+        hits = []  # revised after the walk: revise() changes what is walked
         for u32, _, _ in reversed(self._unknown):
             i = (frame_id - 1 - u32) & _U32
             if i < bits:
                 if fired_before >> i & 1:
-                    hits = (hits or []) + [u32]
+                    hits.append(u32)
             elif i < 1 << 31:
                 break  # older than the window (i >= 2^31: a frame at or after frame_id)
-        for u32 in hits or ():
+        for u32 in hits:
             self.revise(u32, PulseStatus.FIRED)

@@ -24,14 +24,14 @@ from dataclasses import replace
 
 import numpy as np
 
-from controller.kinematics import N_DOF, SEGMENTS
+from controller.kinematics import N_DOF, N_SEGMENTS, SEGMENTS
 from model_export.container import MocapData
 
 #: the reflection through the body's sagittal (x-z) plane
 REFLECTION = np.diag([1.0, -1.0, 1.0])
 #: segment order after the swap of the feet (indices into SEGMENTS)
 _SWAPPED = tuple(SEGMENTS.index(name) for name in ("body", "head", "right_foot", "left_foot"))
-_DOF = 6  # columns per segment
+_DOF = N_DOF // N_SEGMENTS  # columns per segment
 
 
 def _column_order() -> np.ndarray:
@@ -53,6 +53,10 @@ def _column_signs() -> np.ndarray:
     return signs
 
 
+_COLUMN_ORDER = _column_order()
+_COLUMN_SIGNS = _column_signs()
+
+
 def mirror_frames(frames: np.ndarray) -> np.ndarray:
     """Mirror image of representation frames.
 
@@ -65,7 +69,7 @@ def mirror_frames(frames: np.ndarray) -> np.ndarray:
     -------
     mirrored : ndarray of shape (T, 24)
     """
-    return np.asarray(frames, dtype=float)[:, _column_order()] * _column_signs()
+    return np.asarray(frames, dtype=float)[:, _COLUMN_ORDER] * _COLUMN_SIGNS
 
 
 def mirror_world(pos_mm: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -102,5 +106,5 @@ def mirror_data(data: MocapData) -> MocapData:
     world = {}
     if data.world_pos_mm is not None and data.world_rot is not None:
         world["world_pos_mm"], world["world_rot"] = mirror_world(data.world_pos_mm, data.world_rot)
-    return replace(data, frames=mirror_frames(data.frames), mask=data.mask[:, _column_order()],
+    return replace(data, frames=mirror_frames(data.frames), mask=data.mask[:, _COLUMN_ORDER],
                    start_poses=starts, source=f"mirror:{data.source}", **world)

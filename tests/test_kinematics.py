@@ -9,6 +9,7 @@ from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
 from controller import kinematics as K
+from helpers.kinematics import random_world
 
 finite = st.floats(-1.0, 1.0, allow_nan=False)
 unit_vectors = st.tuples(finite, finite, finite).filter(lambda v: np.linalg.norm(v) > 0.1).map(
@@ -53,22 +54,10 @@ def test_unwrap_removes_jump_at_pi():
     np.testing.assert_allclose(K.expmap_to_rotmat(unwrapped), K.expmap_to_rotmat(wrapped), atol=1e-9)
 
 
-def _random_world(seed: int, T: int, tilt_scale: float = 0.3):
-    rng = np.random.default_rng(seed)
-    pos = np.cumsum(rng.normal(0, 5, (T, 4, 3)), axis=0)
-    heading = np.cumsum(rng.normal(0, 0.3, T))
-    tilt = np.zeros((T, 3))
-    tilt[:, :2] = rng.normal(0, tilt_scale, (T, 2))
-    rot = np.empty((T, 4, 3, 3))
-    rot[:, 0] = K.rotz(heading) @ K.expmap_to_rotmat(tilt)
-    rot[:, 1:] = Rotation.random(T * 3, random_state=seed).as_matrix().reshape(T, 3, 3, 3)
-    return pos, rot
-
-
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**31), T=st.integers(1, 50))
 def test_representation_round_trip(seed, T):
-    pos, rot = _random_world(seed, T)
+    pos, rot = random_world(seed, T)
     frames, start = K.world_to_representation(pos, rot)
     assert frames.shape == (T, 24)
     assert np.all(frames[0, [0, 1, 3]] == 0)
@@ -93,7 +82,7 @@ def test_representation_inverse_then_forward(frames, x, h):
 
 
 def test_body_is_invariant_to_ground_plane_motion():
-    pos, rot = _random_world(3, 30)
+    pos, rot = random_world(3, 30)
     frames, _ = K.world_to_representation(pos, rot)
     turn = K.rotz(np.array(0.7))
     moved_pos = pos @ turn.T + np.array([100.0, -50.0, 0.0])
@@ -104,7 +93,7 @@ def test_body_is_invariant_to_ground_plane_motion():
 
 
 def test_integrator_matches_batch_inverse_and_does_not_allocate():
-    pos, rot = _random_world(5, 200)
+    pos, rot = random_world(5, 200)
     frames, start = K.world_to_representation(pos, rot)
     integ = K.BodyIntegrator(start)
     out_pos = np.zeros((4, 3))
@@ -127,7 +116,7 @@ def test_integrator_matches_batch_inverse_and_does_not_allocate():
 
 
 def test_integrator_accepts_float32_buffers():
-    pos, rot = _random_world(8, 5)
+    pos, rot = random_world(8, 5)
     frames, start = K.world_to_representation(pos, rot)
     integ = K.BodyIntegrator(start)
     out_pos = np.zeros((4, 3), np.float32)

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from controller import kinematics as K
+from helpers.kinematics import random_world
 from model_export import mirror, synth
 from model_export.fit import prepare_training_data
 from model_export.realism import mean_turn_rates
@@ -15,20 +15,9 @@ def walk():
     return synth.synthesize(2400, seed=4).data
 
 
-def _random_world(seed: int, T: int):
-    rng = np.random.default_rng(seed)
-    pos = np.cumsum(rng.normal(0, 5, (T, 4, 3)), axis=0)
-    tilt = np.zeros((T, 3))
-    tilt[:, :2] = rng.normal(0, 0.3, (T, 2))
-    rot = np.empty((T, 4, 3, 3))
-    rot[:, 0] = K.rotz(np.cumsum(rng.normal(0, 0.3, T))) @ K.expmap_to_rotmat(tilt)
-    rot[:, 1:] = Rotation.random(T * 3, random_state=seed).as_matrix().reshape(T, 3, 3, 3)
-    return pos, rot
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_mirrored_frames_are_the_representation_of_the_mirrored_world(seed):
-    pos, rot = _random_world(seed, 40)
+    pos, rot = random_world(seed, 40)
     frames, start = K.world_to_representation(pos, rot)
     mpos, mrot = mirror.mirror_world(pos, rot)
     expected, mstart = K.world_to_representation(mpos, mrot)
