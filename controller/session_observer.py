@@ -106,7 +106,8 @@ class ObservedSessionLog(SessionLog):
 _LINK_WORDS = {LinkEventKind.CONNECT.value: (logging.INFO, "connected"),
                LinkEventKind.DISCONNECT.value: (logging.WARNING, "disconnected"),
                LinkEventKind.TIMEOUT.value: (logging.WARNING, "stopped answering"),
-               LinkEventKind.REBOOT.value: (logging.WARNING, "rebooted")}
+               LinkEventKind.REBOOT.value: (logging.WARNING, "rebooted"),
+               LinkEventKind.EDGE_COUNT.value: (logging.INFO, "counted the edges of frames without reports")}
 
 
 def describe(kind: str, frame_id, detail: dict, path) -> None:

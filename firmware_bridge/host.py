@@ -287,7 +287,9 @@ class SyncClient:
         sent_counts, later = self._pulse_counts, led.counts
         out = {"pulses_" + s.name.lower(): sent_counts[s] for s in _IMMEDIATE_KEYS}
         out.update({"acked": later[PulseStatus.ACKED], "pending_acks": led.in_flight(),
-                    "unexpected_acks": led.unexpected_acks, "pulses_revised": led.revised, "overflow_missing": led.missing_overflow,
+                    "unexpected_acks": led.unexpected_acks, "pulses_revised": led.revised,
+                    "edges_unattributed": led.edges_unattributed, "edge_count_mismatches": led.count_mismatches,
+                    "overflow_missing": led.missing_overflow,
                     "overflow_acks": self._overflow[0], "overflow_photodiode": self._overflow[1],
                     "overflow_events": self._overflow[2], "overflow_link_events": self._overflow[3]})
         out.update({"missing_" + s.name.lower(): later[s] for s in _LATER_KEYS})

@@ -283,6 +283,7 @@ class Link:
                 return  # closing: connected for the STOP, but no pulses
             w.new_connection(self.clock.now_ns())
             w.deadlines = (self.info.fw_major, self.info.fw_minor) >= m.PULSE_BY_SINCE
+            self.ledger.new_connection()
             w.up = True
             first = self._first_affected()
         info = self.info
@@ -411,6 +412,8 @@ class Link:
             self.counters.device_host_timeouts += 1
         if self.writer.up:
             self._check_reboot(msg, device_us, rx_ns)
+            if self._reboot is None and self.writer.deadlines:
+                self._count_edges(msg, rx_ns)
         self._last_hb = (device_us, rx_ns)
         self.last_heartbeat = msg
         self.listener.on_message(msg)
@@ -424,6 +427,12 @@ class Link:
             host_dt_ns = rx_ns - self._last_hb[1]  # only ever longer than the device's (a late reader)
             if dev_dt_ns <= 0 or dev_dt_ns > host_dt_ns + CLOCK_JUMP_NS:
                 self._reboot = f"device clock jumped {dev_dt_ns / 1e6:+.1f} ms in {host_dt_ns / 1e6:.1f} ms"
+
+    def _count_edges(self, msg: m.Heartbeat, rx_ns: int) -> None:
+        """The device's count of edges settles NO_ACK pulses (PulseLedger.count_edges); logged as an event."""
+        said = self.ledger.count_edges(msg.pulses, msg.t_us, rx_ns)
+        if said is not None:
+            self._event(LinkEventKind.EDGE_COUNT, said.first_frame_id, said.describe())
 
     def _on_stopped(self, msg: m.Stopped, rx_ns: int) -> None:
         self.unwrapper.unwrap(msg.t_us)

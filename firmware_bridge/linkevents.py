@@ -22,6 +22,8 @@ class LinkEventKind(str, Enum):
     DISCONNECT = "device_disconnect"  #: the transport failed (unplugged, port closed)
     TIMEOUT = "device_timeout"  #: nothing valid arrived for the liveness timeout (a hung device)
     REBOOT = "device_reboot"  #: the device rebooted with the port open
+    #: a HEARTBEAT's count of edges settled NO_ACK pulses (all FIRED, all NO_EDGE, or how many fired)
+    EDGE_COUNT = "device_edge_count"
 
 
 class LinkEvent(NamedTuple):

@@ -78,6 +78,7 @@ class PortWriter:
         self.up = False
         self.down_status = PulseStatus.NO_DEVICE
         self.deadlines = False
+        self._deadline_us = -1  # the last PULSE_BY's u32 deadline (device us), -1: none
         #: the frame id of the latest ``write_pulse`` call, whatever its outcome (-1: none yet)
         self.last_frame_asked = -1
         #: host ns at which each PING awaiting its PONG was written, by token
@@ -122,7 +123,7 @@ class PortWriter:
             seq, token, t_ns = self._seq, self._ping_request, self.clock.now_ns()
             n_pulse = self._encode(seq, frame_id, t_ns if presented_ns < 0 else presented_ns)
             n = self._encoder.ping_after(n_pulse, (seq + 1) & 0xFF, token) if token >= 0 else n_pulse
-            slot = ledger.publish(frame_id, seq, t_ns)
+            slot = ledger.publish(frame_id, seq, t_ns, self._deadline_us)
             written = self._write_nowait(self._encoder.view(n))
             ledger.complete(slot, written >= n_pulse)
             if written <= 0:
@@ -146,7 +147,11 @@ class PortWriter:
             lock.release()
 
     def _encode(self, seq: int, frame_id: int, presented_ns: int) -> int:
-        """PULSE_BY due ``max_pulse_delay_us`` after ``presented_ns``, less the clock mapping's uncertainty."""
+        """PULSE_BY due ``max_pulse_delay_us`` after ``presented_ns``, less the clock mapping's uncertainty.
+
+        Leaves the u32 deadline in ``_deadline_us`` (-1: a PULSE, no deadline) for the ledger.
+        """
+        self._deadline_us = -1
         if self.deadlines:
             device_us = self.clock_sync.to_device_us(presented_ns)
             if device_us >= 0:
@@ -154,7 +159,9 @@ class PortWriter:
                 budget_us = self.max_pulse_delay_us
                 # an uncertainty past the budget puts the deadline before present: refused LATE, never late
                 margin_us = min(self.clock_sync.uncertainty_at_ns(device_us + budget_us) / 1000.0, 2.0 * budget_us)
-                return self._encoder.pulse_by(seq, frame_id, device_us + budget_us - math.ceil(margin_us))
+                deadline_us = (device_us + budget_us - math.ceil(margin_us)) & 0xFFFFFFFF
+                self._deadline_us = deadline_us
+                return self._encoder.pulse_by(seq, frame_id, deadline_us)
         return self._encoder.pulse(seq, frame_id)
 
     def _write_nowait(self, wire) -> int:

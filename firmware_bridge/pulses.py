@@ -1,99 +1,61 @@
-"""Per-frame pulse outcomes, and the ledger of pulses written to the device.
+"""The ledger of pulses written to the device, from write to outcome.
 
-:class:`PulseStatus` is the one table of what happened to a frame's sync
-pulse. :meth:`SyncClient.send_pulse` returns an *immediate* code (the loop
-stores it in a uint8 column of the frame row); a pulse that went out
-(``SENT``) is resolved *later* by the reader thread to an ACK
-(:meth:`SyncClient.drain_acks`) or to one of the later codes, reported per
-frame id by :meth:`SyncClient.drain_missing`. ``status.name.lower()`` is the
-name used in logs and docs.
-
-:class:`PulseLedger` records the pulses written, in order: a fixed ring of
+The outcomes are :class:`~firmware_bridge.pulsestatus.PulseStatus` (re-exported
+here). :class:`PulseLedger` records the pulses written, in order: a fixed ring of
 preallocated C arrays with one producer (the thread that writes PULSEs, under
 the link's write lock) and one consumer (the reader thread, which resolves
 each pulse from the ACKs -- a device answers in order --, ERROR BUSY /
-BAD_ARG, the ACK timeout and link loss). Each array has a single writer, so
-the two threads share no lock; the GIL orders the stores.
+BAD_ARG, the ACK timeout, link loss and the device's own count of edges in
+its HEARTBEATs). Each array has a single writer, so the two threads share no
+lock; the GIL orders the stores.
 """
 
 from __future__ import annotations
 
 from array import array
 from collections import deque
-from enum import IntEnum
 from typing import NamedTuple
 
+from firmware_bridge.pulsestatus import (
+    FATE_UNKNOWN, IMMEDIATE, LATER, ON_THE_WIRE, UNKNOWN_KEPT, MissingPulse, PulseStatus)
 
-class PulseStatus(IntEnum):
-    """What happened to one frame's sync pulse (fits a uint8 column)."""
-
-    #: no pulse was asked for this frame (e.g. a dropped slot); for the loop's own use
-    NONE = 0
-    #: immediate: the whole PULSE frame was written to the port now
-    SENT = 1
-    #: immediate: no device has connected since ``open()``
-    NO_DEVICE = 2
-    #: immediate: the link is down (reconnecting); later: it went down before the ACK
-    DISCONNECTED = 3
-    #: immediate: the OS write buffer was full (nothing, or a torn frame the device discards, went out)
-    WOULD_BLOCK = 4
-    #: immediate: another thread was writing to the port at that instant (never waited for)
-    CONTENDED = 5
-    #: immediate: the ledger holds ``capacity`` unresolved pulses (the reader thread is not keeping up)
-    QUEUE_FULL = 6
-    #: immediate: the client is closed; later: it closed before the ACK arrived
-    CLOSED = 7
-    #: later: the device acknowledged the pulse (reported through ``drain_acks``)
-    ACKED = 8
-    #: later: no ACK within the ACK timeout, or a later frame's ACK came first
-    NO_ACK = 9
-    #: later: the firmware answered ERROR BUSY (its pulse queue was full)
-    BUSY = 10
-    #: later: the firmware answered ERROR BAD_ARG
-    REJECTED = 11
-    #: later: the firmware refused it (ERROR LATE): its edge could not start by the deadline, so it never will
-    LATE = 12
-    #: later: the device went silent (liveness timeout) before the ACK
-    LINK_TIMEOUT = 13
-    #: later: the device rebooted before the ACK (or refused it as not configured)
-    REBOOTED = 14
-    #: later: its ACK was lost, but a later ACK_MASK (firmware 0.3) says the device produced its edge (time unknown)
-    FIRED = 15
-    #: later: a later ACK_MASK says the device produced no edge for it (the PULSE was lost on its way in,
-    #: or refused and the refusal lost)
-    NO_EDGE = 16
-
-
-#: codes :meth:`SyncClient.send_pulse` returns
-IMMEDIATE = frozenset({PulseStatus.SENT, PulseStatus.NO_DEVICE, PulseStatus.DISCONNECTED, PulseStatus.WOULD_BLOCK,
-                       PulseStatus.CONTENDED, PulseStatus.QUEUE_FULL, PulseStatus.CLOSED})
-#: codes a SENT pulse resolves to (all but ACKED come out of ``drain_missing``)
-LATER = frozenset({PulseStatus.ACKED, PulseStatus.NO_ACK, PulseStatus.BUSY, PulseStatus.REJECTED, PulseStatus.LATE,
-                   PulseStatus.LINK_TIMEOUT, PulseStatus.REBOOTED, PulseStatus.DISCONNECTED, PulseStatus.CLOSED,
-                   PulseStatus.FIRED, PulseStatus.NO_EDGE})
-#: later codes of a pulse whose edge the device produced
-ON_THE_WIRE = frozenset({PulseStatus.ACKED, PulseStatus.FIRED})
-#: later codes of a pulse in flight when the link went down: it may have fired (a device that comes
-#: back without a reboot may still say so, and the frame is revised to ACKED or FIRED)
-FATE_UNKNOWN = frozenset({PulseStatus.LINK_TIMEOUT, PulseStatus.DISCONNECTED})
-#: link-loss resolutions kept for revision (2 s at 120 Hz)
-UNKNOWN_KEPT = 256
-
-
-class MissingPulse(NamedTuple):
-    """A frame whose SENT pulse was not acknowledged, and why (a later :class:`PulseStatus`)."""
-
-    frame_id: int
-    status: PulseStatus
-
-    @property
-    def reason(self) -> str:
-        """The status name for logs (``"no_ack"``, ``"busy"``, ...)."""
-        return self.status.name.lower()
+#: the outcome table is re-exported: the ledger's vocabulary
+__all__ = ["COUNT_MARGIN_US", "FATE_UNKNOWN", "IMMEDIATE", "LATER", "NO_ACK_KEPT", "ON_THE_WIRE", "UNKNOWN_KEPT",
+           "EdgeCount", "MissingPulse", "PulseLedger", "PulseStatus"]
 
 
 _WRITING, _WRITTEN, _FAILED = 0, 1, 2
 _U32 = 0xFFFFFFFF
+#: NO_ACK pulses of the current connection kept for the HEARTBEAT count (2 s at 120 Hz)
+NO_ACK_KEPT = 256
+#: a pulse counts as settled before a HEARTBEAT when its deadline is this far before the HEARTBEAT's
+#: time (µs): the firmware counts an edge in the same poll as it happens, a few µs before the HEARTBEAT
+COUNT_MARGIN_US = 2000
+
+
+def _signed32(x: int) -> int:
+    """``x`` mod 2^32 as a signed 32-bit difference."""
+    return ((x & _U32) ^ 0x80000000) - 0x80000000
+
+
+class EdgeCount(NamedTuple):
+    """What a HEARTBEAT's count of edges said about ``frames`` kept NO_ACK pulses (oldest ``first_frame_id``).
+
+    ``fired`` of them produced an edge. ``settled``: each frame was revised
+    (all fired: FIRED; none: NO_EDGE); else which ones fired is unknown and they stay NO_ACK.
+    """
+
+    first_frame_id: int
+    last_frame_id: int
+    frames: int
+    fired: int
+    settled: bool
+
+    def describe(self) -> str:
+        """In words, for the event log."""
+        what = ("all fired" if self.fired else "none fired") if self.settled else f"{self.fired} fired, which is unknown"
+        return (f"{self.frames} pulses without a report (frames {self.first_frame_id}-{self.last_frame_id}): "
+                f"{what} (the device's HEARTBEAT count)")
 
 
 class PulseLedger:
@@ -113,6 +75,18 @@ class PulseLedger:
     missing_max : int
         Bound of :attr:`missing`; beyond it the oldest record is dropped and
         counted in :attr:`missing_overflow` (the per-status counts stay exact).
+
+    Notes
+    -----
+    The count (:meth:`count_edges`): firmware 0.3 counts, in HEARTBEAT
+    ``pulses``, each edge as it sends that edge's ACK_MASK, so a HEARTBEAT
+    comes after the reports of every edge it counts. From the first HEARTBEAT
+    of a connection with no pulse in doubt the ledger knows the count's
+    offset; at each later one, the count less the offset less the pulses of
+    this connection known to be on the wire is the number of edges whose
+    reports were lost: among the kept NO_ACK pulses whose deadline was before
+    the HEARTBEAT (and the pulses still in doubt at it). None: they are
+    NO_EDGE; all: FIRED; some: which is unknown, and the number is reported.
     """
 
     def __init__(self, capacity: int = 1024, missing_max: int = 2048):
@@ -135,6 +109,14 @@ class PulseLedger:
         #: (u32 frame id, frame id, status) of pulses resolved by link loss, newest last (consumer side)
         self._unknown: deque[tuple[int, int, PulseStatus]] = deque(maxlen=UNKNOWN_KEPT)
         self.revised = 0
+        self._deadline = array("q", bytes(8 * capacity))  # (capacity,) PULSE_BY deadline (device us, u32); -1: none
+        # the HEARTBEAT count (consumer side; :meth:`new_connection` resets it)
+        self._conn_start = 0  # position of this connection's first pulse
+        self._conn_fired = 0  # pulses of this connection resolved ACKED or FIRED
+        self._count_offset: int | None = None  # HEARTBEAT pulses - _conn_fired when nothing was in doubt
+        self._no_ack: deque[tuple[int, int]] = deque()  # (frame id, deadline) of this connection's NO_ACKs
+        self.count_mismatches = 0  # HEARTBEAT counts the ledger could not explain (the offset was relearnt)
+        self.edges_unattributed = 0  # edges a HEARTBEAT counted whose frame is unknown (see EdgeCount)
 
     @property
     def acked(self) -> int:
@@ -144,12 +126,14 @@ class PulseLedger:
     def full(self) -> bool:
         return self.published - self._head >= self.capacity
 
-    def publish(self, frame_id: int, seq: int, t_ns: int) -> int:
-        """Record a pulse about to be written; returns its slot for :meth:`complete`."""
+    def publish(self, frame_id: int, seq: int, t_ns: int, deadline_us: int = -1) -> int:
+        """Record a pulse about to be written (PULSE_BY: its u32 ``deadline_us``); returns its slot for
+        :meth:`complete`."""
         i = self.published & self._mask
         self._frame[i] = frame_id
         self._seq[i] = seq
         self._t_ns[i] = t_ns
+        self._deadline[i] = deadline_us
         self._written[i] = _WRITING
         self.published += 1
         return i
@@ -171,6 +155,11 @@ class PulseLedger:
         i = pos & self._mask
         self._resolved[i] = pos + 1
         self.counts[status] += 1
+        if pos >= self._conn_start:
+            if status in ON_THE_WIRE:
+                self._conn_fired += 1
+            elif status is PulseStatus.NO_ACK:
+                self._keep_no_ack(self._frame[i], self._deadline[i])
         if status is not PulseStatus.ACKED:
             if len(self.missing) == self.missing.maxlen:
                 self.missing_overflow += 1
@@ -319,3 +308,65 @@ class PulseLedger:
                 break  # older than the window (i >= 2^31: a frame at or after frame_id)
         for u32 in hits:
             self.revise(u32, PulseStatus.FIRED)
+
+    # --- the HEARTBEAT count (consumer side) -------------------------------------
+    def new_connection(self) -> None:
+        """A connection starts: its count offset is learnt afresh (a device seen again may have rebooted)."""
+        self._conn_start, self._conn_fired = self.published, 0
+        self._count_offset = None
+        self._no_ack.clear()
+
+    def _keep_no_ack(self, frame: int, deadline_us: int) -> None:
+        if len(self._no_ack) >= NO_ACK_KEPT:  # one would go uncounted: the offset is no longer known
+            self._no_ack.clear()
+            self._count_offset = None
+        self._no_ack.append((frame, deadline_us))
+
+    def _open_written_before(self, t_ns: int) -> int:
+        n = 0
+        for pos in range(self._head, self.published):
+            if self._open(pos) and self._t_ns[pos & self._mask] < t_ns:
+                n += 1
+        return n
+
+    def count_edges(self, pulses: int, t_us: int, rx_ns: int) -> EdgeCount | None:
+        """A HEARTBEAT (firmware 0.3) said ``pulses`` edges (u32) at device ``t_us``; it arrived at ``rx_ns``.
+
+        Settles the kept NO_ACK pulses whose deadline came :data:`COUNT_MARGIN_US`
+        before ``t_us`` from the count (class Notes). Returns what it said of
+        them, or None (nothing kept, no offset yet, or still in doubt: pulses
+        without a report that may have fired just before the HEARTBEAT).
+        """
+        due = [(f, d) for f, d in self._no_ack if d >= 0 and _signed32(t_us - COUNT_MARGIN_US - d) > 0]
+        doubt = self._open_written_before(rx_ns) + len(self._no_ack) - len(due)
+        if self._count_offset is None:
+            if not due and not doubt:
+                self._count_offset = (pulses - self._conn_fired) & _U32
+            return None
+        lost = _signed32(pulses - self._count_offset - self._conn_fired)
+        if not 0 <= lost <= len(due) + doubt:  # not this connection's count (or a report counted twice)
+            self.count_mismatches += 1
+            self._count_offset = None
+            self._no_ack.clear()
+            return None
+        if not due or (0 < lost < len(due) + doubt and doubt):
+            return None
+        settled = lost == 0 or lost == len(due) + doubt
+        if settled:
+            status = PulseStatus.FIRED if lost else PulseStatus.NO_EDGE
+            for frame, _ in due:
+                self._revise_no_ack(frame, status)
+        else:  # none in doubt: `lost` of the due ones fired, which is unknown; count them once
+            self._count_offset = (self._count_offset + lost) & _U32
+            self.edges_unattributed += lost
+        self._no_ack = deque(k for k in self._no_ack if k not in due)
+        return EdgeCount(due[0][0], due[-1][0], len(due), min(lost, len(due)), settled)
+
+    def _revise_no_ack(self, frame: int, status: PulseStatus) -> None:
+        """A kept NO_ACK pulse is FIRED or NO_EDGE after all (reported again through :attr:`missing`)."""
+        self.counts[PulseStatus.NO_ACK] -= 1
+        self.counts[status] += 1
+        self.revised += 1
+        if status is PulseStatus.FIRED:
+            self._conn_fired += 1
+        self.missing.append(MissingPulse(frame, status))
