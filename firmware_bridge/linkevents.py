@@ -54,6 +54,7 @@ class LinkCounters:
     pulses_sent: int = 0
     sent_with_deadline: int = 0
     pulse_writes_torn: int = 0
+    pulse_lock_waits: int = 0  # pulses that waited (at most portwriter.LOCK_WAIT_S) for a PING's write
     pings_sent: int = 0
     pings_with_pulse: int = 0
     pongs: int = 0

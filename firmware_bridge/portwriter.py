@@ -3,9 +3,11 @@
 Every message gets the next ``seq`` and goes out under one short lock (seq
 allocation + encode + one write), so the device sees the seqs in wire order.
 :meth:`PortWriter.write_pulse` -- the loop thread's call, right after present
--- takes that lock without waiting (``acquire(blocking=False)``), encodes into
-a preallocated buffer and does one non-blocking write: a pulse that finds the
-lock held, the link down or the OS buffer full is not sent, and its
+-- takes that lock waiting at most ``LOCK_WAIT_S`` (a PING's write holds it for
+tens of µs; a 60-minute storm lost 131 pulses an hour as ``contended`` when
+the pulse path did not wait at all), encodes into a preallocated buffer and
+does one non-blocking write: a pulse that finds the lock still held, the link
+down or the OS buffer full is not sent, and its
 :class:`~firmware_bridge.pulses.PulseStatus` says why. Nothing is queued.
 
 So that the loop thread never finds the lock held, the reader thread writes
@@ -13,7 +15,7 @@ its periodic clock-sync PING only *late in a frame* while pulses flow
 (:meth:`PortWriter.maybe_ping`): between ``PING_WINDOW`` (fractions of the
 measured pulse period) after the latest pulse write -- after the render work
 that follows a present, before the next pulse -- with a lock it does not
-wait for, so a PING never delays a pulse. An earlier design let the next
+wait for, so a PING rarely meets a pulse (and then delays it by its write). An earlier design let the next
 pulse write carry the PING; the PINGs then saw the pulses' host -> device
 delay (the kernel's pty flush waits behind the rig's render threads right
 after present) and the clock fit learnt it as offset and drift: up to 11 ms
@@ -39,6 +41,9 @@ from firmware_bridge.linkevents import LinkCounters
 from firmware_bridge.pulses import PulseLedger, PulseStatus
 from firmware_bridge.transports import DisconnectedError, Transport
 
+#: the longest the pulse path waits for the write lock (s): a PING's write is tens of µs; a holder
+#: preempted for longer costs the pulse (CONTENDED), never the frame's deadline (4 ms after present)
+LOCK_WAIT_S = 0.0005
 #: PING tokens awaiting their PONG (older ones are forgotten: lost PONGs)
 PINGS_OUTSTANDING = 64
 #: pulses "flow" while the latest went out this recently: PINGs then go between frames
@@ -113,7 +118,9 @@ class PortWriter:
             return self.down_status
         lock = self.lock
         if not lock.acquire(False):
-            return PulseStatus.CONTENDED
+            if not lock.acquire(True, LOCK_WAIT_S):
+                return PulseStatus.CONTENDED
+            self.counters.pulse_lock_waits += 1
         try:
             if not self.up:
                 return self.down_status

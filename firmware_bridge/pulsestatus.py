@@ -27,7 +27,7 @@ class PulseStatus(IntEnum):
     DISCONNECTED = 3
     #: immediate: the OS write buffer was full (nothing, or a torn frame the device discards, went out)
     WOULD_BLOCK = 4
-    #: immediate: another thread was writing to the port at that instant (never waited for)
+    #: immediate: another thread held the port's write lock for longer than the pulse path waits (0.5 ms)
     CONTENDED = 5
     #: immediate: the ledger holds ``capacity`` unresolved pulses (the reader thread is not keeping up)
     QUEUE_FULL = 6

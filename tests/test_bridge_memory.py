@@ -45,8 +45,8 @@ def _catch_up(client, presented: int, timeout_s: float = 10.0) -> None:
 def _simulate(client, clock, first: int, frames: int) -> Counter:
     """Run ``frames`` frames from frame id ``first``; return the count of each send status.
 
-    A pulse is CONTENDED (not sent, never waited for) when the reader thread is writing a
-    clock-sync PING at that instant; on a loaded machine a reader preempted in its write makes
+    A pulse is CONTENDED (not sent) when the reader thread holds the write lock for a clock-sync
+    PING longer than the pulse path waits; on a loaded machine a reader preempted in its write makes
     a run of them. Every other status would be a fault here.
     """
     statuses = Counter()

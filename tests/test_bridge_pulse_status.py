@@ -94,7 +94,7 @@ def test_a_torn_write_is_would_block_and_the_next_frame_is_clean():
         assert wait_for(lambda: tr.device.rx_errors == 1)  # the torn frame, counted by the device
 
 
-def test_a_write_lock_held_by_another_thread_is_contended_never_waited_for():
+def test_a_write_lock_held_longer_than_the_bounded_wait_is_contended():
     tr = _StallingWrites()
     with SyncClient(tr) as client:
         tr.stall.set()
