@@ -80,6 +80,7 @@ def print_table(res: dict) -> None:
 def markdown(res: dict) -> str:
     """The figures of a soak as Markdown tables (for docs/reliability.md)."""
     acc, m = res["accounting"], res["machine"]
+    dc = res.get("device_counters") or {}  # the last periodic write before the kill -9
     lines = [f"`{res['command']}`: {res['seconds'] / 60:.0f} min, {res['size']} at 120 Hz, "
              f"{res['burners']} burners, daemon `fifo_priority = {res['fifo']}`, host build and relay at "
              f"SCHED_FIFO {res['device_fifo']}, load average {m['loadavg_start'][0]:.2f} -> "
@@ -92,6 +93,9 @@ def markdown(res: dict) -> str:
             ("ACKED without an edge", acc["acked_without_edge_count"]),
             ("edges without an ACKED frame", f"{acc['edges_without_ack_count']}: {acc['edges_without_ack_by_cause']}"),
             ("unaccounted (presented, outcome not final)", acc["unaccounted"]),
+            ("edges the device's HEARTBEAT count says fired, frame unknown", dc.get("edges_unattributed", "–")),
+            ("pulses that waited for the write lock / contended (not sent)",
+             f"{dc.get('pulse_lock_waits', '–')} / {dc.get('pulses_contended', '–')}"),
             ("edge − present, median / p99 / max (ms)", _trio(acc["edge_minus_present"])),
             ("edge − pulse write, median / p99 / max (ms)", _trio(acc["edge_minus_send"])),
             (f"edges later than {acc['max_pulse_delay_ms']} ms after present / after the write",
