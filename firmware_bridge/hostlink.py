@@ -19,15 +19,15 @@ through its :class:`~firmware_bridge.portwriter.PortWriter`.
 from __future__ import annotations
 
 import threading
-from collections import deque
 
 from firmware_bridge import messages as m
 from firmware_bridge.acks import AckHandler
-from firmware_bridge.clocksync import ClockSync, PingSample, Unwrapper32
+from firmware_bridge.clocksync import ClockSync, Unwrapper32
 from firmware_bridge.codec import FrameDecoder, SeqTracker
 from firmware_bridge.linkevents import LinkCounters, LinkEvent, LinkEventKind, LinkListener
 from firmware_bridge.portwriter import PortWriter
 from firmware_bridge.pulses import PulseLedger, PulseStatus
+from firmware_bridge.replies import ReplyHandler
 from firmware_bridge.transports import DisconnectedError, Transport
 from vpigeon.errors import DeviceError
 
@@ -37,9 +37,6 @@ HELLO_RESEND_S = 0.2
 READ_TIMEOUT_S = 0.05
 #: the read timeout while a PING is due within READ_TIMEOUT_S
 PING_POLL_S = 0.005
-#: between two HEARTBEATs the device clock may not run ahead of host time by more than this (else: rebooted)
-CLOCK_JUMP_NS = 1_000_000_000
-_PULSE_TYPES = (m.Pulse.TYPE, m.PulseBy.TYPE)
 
 
 def read_timeout_s(ping_due_s: float, liveness_left_ns: int | None) -> float:
@@ -110,22 +107,39 @@ class Link:
         self.unwrapper = Unwrapper32()
         #: turns ACK / ACK_MASK into resolved pulses and ACK records (firmware_bridge.acks)
         self.acks = AckHandler(self.ledger, self.unwrapper, self.clock_sync, self.counters, listener)
+        #: every other reply: INFO, CONFIG_ACK, PONG, HEARTBEAT, ... (firmware_bridge.replies)
+        self.replies = ReplyHandler(config, self.ledger, self.writer, self.unwrapper, self.clock_sync,
+                                    self.counters, listener, clock)
         #: set while a handshake-complete link is held (for ``open(wait=True)``)
         self.connected = threading.Event()
-        self.stopped = threading.Event()
-        self.info: m.Info | None = None
-        self.config_ack: m.ConfigAck | None = None
-        self.last_heartbeat: m.Heartbeat | None = None
         self.last_error: Exception | None = None
-        #: the latest PING/PONG exchanges (newest last)
-        self.ping_samples: deque[PingSample] = deque(maxlen=64)
         self._generation = 0
         self._last_rx_ns = 0
-        self._last_hb: tuple[int, int] | None = None  # (device µs unwrapped, host rx ns) of the last HEARTBEAT
-        self._reboot: str | None = None  # why a handler thinks the device rebooted
-        self._pd_last_count = -1
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+
+    @property
+    def info(self) -> m.Info | None:
+        """The connected device's INFO (None before the first)."""
+        return self.replies.info
+
+    @property
+    def config_ack(self) -> m.ConfigAck | None:
+        return self.replies.config_ack
+
+    @property
+    def last_heartbeat(self) -> m.Heartbeat | None:
+        return self.replies.last_heartbeat
+
+    @property
+    def stopped(self) -> threading.Event:
+        """Set when the device said STOPPED."""
+        return self.replies.stopped
+
+    @property
+    def ping_samples(self):
+        """The latest PING/PONG exchanges (newest last)."""
+        return self.replies.ping_samples
 
     @property
     def up(self) -> bool:
@@ -190,7 +204,7 @@ class Link:
         if self.writer.write_error is not None:
             raise self.writer.write_error
         now = self.clock.now_ns()
-        if self._reboot is not None:
+        if self.replies.reboot is not None:
             self._resync(gen, now)
             return
         if not got and self.liveness_ns and now - self._last_rx_ns > self.liveness_ns:
@@ -239,7 +253,7 @@ class Link:
 
     def _resync(self, gen: int, now_ns: int) -> None:
         """The device rebooted with the port open: the conversation again on the open port."""
-        reason, self._reboot = self._reboot, None
+        reason, self.replies.reboot = self.replies.reboot, None
         with self.writer.lock:
             self.counters.reboots += 1
             first, n = self._take_down(PulseStatus.REBOOTED)
@@ -295,10 +309,7 @@ class Link:
         self.rx_seq.reset()
         self.unwrapper.reset()
         self.clock_sync.reset()
-        previous, self.info, self.config_ack = self.info, None, None
-        self._last_hb, self._reboot = None, None
-        self._pd_last_count = -1
-        self.stopped.clear()
+        previous = self.replies.new_conversation()
         with self.writer.lock:
             self.writer.new_connection(self.clock.now_ns())
             self.transport.write(b"\x00")
@@ -316,7 +327,7 @@ class Link:
             deadline = self.clock.now_ns() + 50_000_000
             while self.counters.pongs == pongs and self.clock.now_ns() < deadline:
                 self._read_once(0.01)
-        self._reboot = None  # what the handshake itself provoked (INFO, heartbeats before CONFIG)
+        self.replies.reboot = None  # what the handshake itself provoked (INFO, heartbeats before CONFIG)
         self._last_rx_ns = self.clock.now_ns()
 
     def _await(self, got, msg: m.Message, timeout_s: float, what: str) -> None:
@@ -369,88 +380,4 @@ class Link:
         elif type(msg) is m.Ack:
             self.acks.on_ack(msg, rx_ns)
         else:
-            getattr(self, _HANDLERS[type(msg)])(msg, rx_ns)
-
-    # --- handlers -----------------------------------------------------------------------
-    def _on_info(self, msg: m.Info, rx_ns: int) -> None:
-        if self.writer.up:
-            self._reboot = "INFO not asked for"
-        self.info = msg
-        self.listener.on_message(msg)
-
-    def _on_config_ack(self, msg: m.ConfigAck, rx_ns: int) -> None:
-        if tuple(getattr(msg, f) for f in m.field_names(m.ConfigAck)) != tuple(
-                getattr(self.config, f) for f in m.field_names(m.Config)):
-            self.counters.config_mismatch += 1
-        self.config_ack = msg
-        self.listener.on_message(msg)
-
-    def _on_pong(self, msg: m.Pong, rx_ns: int) -> None:
-        h0 = self.writer.ping_h0.pop(msg.token, None)
-        t1, t2 = self.unwrapper.unwrap(msg.t_rx_us), self.unwrapper.unwrap(msg.t_tx_us)
-        if h0 is None:
-            self.counters.unexpected_pongs += 1
-            return
-        self.counters.pongs += 1
-        sample = PingSample(h0, t1, t2, rx_ns)
-        self.ping_samples.append(sample)
-        self.clock_sync.add(sample)
-
-    def _on_photodiode(self, msg: m.Photodiode, rx_ns: int) -> None:
-        c = self.counters
-        c.photodiode_events += 1
-        if self._pd_last_count >= 0:
-            c.photodiode_missed += (msg.count - self._pd_last_count - 1) % (1 << 32)
-        self._pd_last_count = msg.count
-        self.listener.on_photodiode(msg.edge, self.unwrapper.unwrap(msg.t_us), msg.count, self.clock_sync.epoch)
-
-    def _on_heartbeat(self, msg: m.Heartbeat, rx_ns: int) -> None:
-        device_us = self.unwrapper.unwrap(msg.t_us)
-        self.counters.heartbeats += 1
-        if msg.status & m.STATUS_HOST_TIMEOUT and not (
-                self.last_heartbeat and self.last_heartbeat.status & m.STATUS_HOST_TIMEOUT):
-            self.counters.device_host_timeouts += 1
-        if self.writer.up:
-            self._check_reboot(msg, device_us, rx_ns)
-            if self._reboot is None and self.writer.deadlines:
-                self._count_edges(msg, rx_ns)
-        self._last_hb = (device_us, rx_ns)
-        self.last_heartbeat = msg
-        self.listener.on_message(msg)
-
-    def _check_reboot(self, msg: m.Heartbeat, device_us: int, rx_ns: int) -> None:
-        """A configured device reports configured, and its clock neither goes back nor outruns host time."""
-        if not msg.status & m.STATUS_CONFIGURED:
-            self._reboot = f"HEARTBEAT status 0x{msg.status:02x}: not configured"
-        elif self._last_hb is not None:
-            dev_dt_ns = (device_us - self._last_hb[0]) * 1000
-            host_dt_ns = rx_ns - self._last_hb[1]  # only ever longer than the device's (a late reader)
-            if dev_dt_ns <= 0 or dev_dt_ns > host_dt_ns + CLOCK_JUMP_NS:
-                self._reboot = f"device clock jumped {dev_dt_ns / 1e6:+.1f} ms in {host_dt_ns / 1e6:.1f} ms"
-
-    def _count_edges(self, msg: m.Heartbeat, rx_ns: int) -> None:
-        """The device's count of edges settles NO_ACK pulses (PulseLedger.count_edges); logged as an event."""
-        said = self.ledger.count_edges(msg.pulses, msg.t_us, rx_ns)
-        if said is not None:
-            self._event(LinkEventKind.EDGE_COUNT, said.first_frame_id, said.describe())
-
-    def _on_stopped(self, msg: m.Stopped, rx_ns: int) -> None:
-        self.unwrapper.unwrap(msg.t_us)
-        self.stopped.set()
-        self.listener.on_message(msg)
-
-    def _on_error(self, msg: m.Error, rx_ns: int) -> None:
-        self.counters.device_errors += 1
-        if msg.ref_type in _PULSE_TYPES and msg.code in _REFUSED:
-            self.ledger.on_refused(msg.ref_seq, _REFUSED[msg.code])
-            if msg.code == m.ErrorCode.NOT_CONFIGURED and self.writer.up:
-                self._reboot = "a pulse was refused: device not configured"
-        self.listener.on_message(msg)
-
-
-#: ERROR codes that refuse a pulse -> the frame's later status
-_REFUSED = {m.ErrorCode.BUSY: PulseStatus.BUSY, m.ErrorCode.BAD_ARG: PulseStatus.REJECTED,
-            m.ErrorCode.LATE: PulseStatus.LATE, m.ErrorCode.NOT_CONFIGURED: PulseStatus.REBOOTED}
-_HANDLERS = {m.Info: "_on_info", m.ConfigAck: "_on_config_ack", m.Pong: "_on_pong",
-             m.Photodiode: "_on_photodiode", m.Heartbeat: "_on_heartbeat", m.Stopped: "_on_stopped",
-             m.Error: "_on_error"}
+            self.replies.dispatch(msg, rx_ns)
