@@ -310,6 +310,11 @@ class PulseLedger:
             self.revise(u32, PulseStatus.FIRED)
 
     # --- the HEARTBEAT count (consumer side) -------------------------------------
+    @property
+    def count_offset(self) -> int | None:
+        """HEARTBEAT count less this connection's pulses on the wire, once learnt (u32); None before."""
+        return self._count_offset
+
     def new_connection(self) -> None:
         """A connection starts: its count offset is learnt afresh (a device seen again may have rebooted)."""
         self._conn_start, self._conn_fired = self.published, 0

@@ -53,6 +53,21 @@ def test_fw_host_pulses_match_pin_edges_and_clock_wraps(fw):
     assert all(b > a for a, b in zip(host_ns, host_ns[1:]))  # mapping continuous over the wrap
 
 
+def test_fw_host_heartbeat_counts_each_edge_it_acknowledged(fw):
+    """The count the host settles lost reports from (HEARTBEAT.pulses) is the firmware's count of ACK_MASKs."""
+    cfg = m.Config(pulse_width_us=500, heartbeat_ms=100)
+    with SyncClient(fw.path, config=cfg, **LENIENT) as client:
+        assert wait_for(lambda: client.link.counters.heartbeats >= 2)
+        run_frames(client, 120)
+        assert wait_for(lambda: accounted(client) == 120)
+        beats = client.link.counters.heartbeats
+        assert wait_for(lambda: client.link.counters.heartbeats >= beats + 2)
+        last, c = client.link.last_heartbeat, client.counters()
+        offset = client.link.ledger.count_offset
+    assert c["acked"] == 120 and last.pulses == 120  # a fresh boot: every edge, and only those, counted
+    assert offset == 0 and c["edge_count_mismatches"] == 0 and c["edges_unattributed"] == 0
+
+
 def test_fw_host_photodiode_and_clock_sync(fw):
     with SyncClient(fw.path, **LENIENT) as client:
         run_frames(client, 40)
