@@ -174,15 +174,20 @@ ORPHAN_MAX_NS = 100_000_000
 
 
 def _orphan_edges(edges: list, frames: dict, faults: list[dict], late: dict) -> list[dict]:
-    """Edges no ACKED frame names: each belongs to the frame, not ACKED, whose pulse was written last before it.
+    """Edges no ACKED frame names: each belongs to the frame, not ACKED, presented last before it.
 
-    An edge after the newest logged pulse write belongs to a frame the kill -9 kept out of the log.
+    A pulse is written between its frame's ``presented_ns`` and ``pulse_ns`` (taken
+    when ``send_pulse`` returned: a loop thread preempted after the write logs it
+    late), so the latest present before an edge, not the latest ``pulse_ns``, names
+    the write it can belong to (with ``pulse_ns`` an edge 4 µs before it was given
+    to the frame before, 8.5 ms "late", in a 60-minute run). An edge after the
+    newest logged pulse belongs to a frame the kill -9 kept out of the log.
     """
     logged = frames["pulse_ns"] >= 0
     newest = int(frames["pulse_ns"][logged].max()) if logged.any() else -1
     cand = logged & ~np.isin(frames["pulse_status"], [int(s) for s in NOT_WRITTEN + (PulseStatus.ACKED,)])
-    order = np.flatnonzero(cand)[np.argsort(frames["pulse_ns"][cand], kind="stable")]
-    times = frames["pulse_ns"][order]
+    order = np.flatnonzero(cand)[np.argsort(frames["presented_ns"][cand], kind="stable")]
+    times = frames["presented_ns"][order]
     out = []
     for us32, host_ns, inst in edges:
         j = int(np.searchsorted(times, host_ns, side="right")) - 1
