@@ -73,10 +73,13 @@ _REVISABLE = ", ".join(str(int(s)) for s in sorted((PulseStatus.SENT, *FATE_UNKN
 _JOIN_ACK = (f"UPDATE frames SET device_pulse_us = ?, device_pulse_host_ns = ?, pulse_status = CASE "
              f"WHEN pulse_status IN ({_REVISABLE}) THEN {int(PulseStatus.ACKED)} ELSE pulse_status END "
              "WHERE frame_id = ?")
+#: what the device's HEARTBEAT count of edges makes of a NO_ACK pulse (PulseLedger.count_edges)
+_SETTLED = f"{int(PulseStatus.FIRED)}, {int(PulseStatus.NO_EDGE)}"
 #: a SENT pulse's later outcome (no ACK, BUSY, link down...) replaces SENT in its frame's row; FIRED also
-#: replaces a link-loss status
+#: replaces a link-loss status; FIRED or NO_EDGE replaces NO_ACK
 _JOIN_OUTCOME = (f"UPDATE frames SET pulse_status = ?1 WHERE frame_id = ?2 AND (pulse_status = {int(PulseStatus.SENT)} "
-                 f"OR (?1 = {int(PulseStatus.FIRED)} AND pulse_status IN ({_REVISABLE})))")
+                 f"OR (?1 = {int(PulseStatus.FIRED)} AND pulse_status IN ({_REVISABLE})) "
+                 f"OR (?1 IN ({_SETTLED}) AND pulse_status = {int(PulseStatus.NO_ACK)}))")
 _FRAME_EXISTS = "SELECT 1 FROM frames WHERE frame_id = ?"
 #: how often the writer stores the sync device's counters in ``meta.device_counters`` (kill -9 keeps them)
 COUNTERS_EVERY_S = 5.0

@@ -118,6 +118,23 @@ def test_a_link_loss_outcome_is_revised_by_a_late_ack_or_fired(tmp_path):
     assert rows["device_pulse_us"][1] == 4242
 
 
+def test_a_no_ack_outcome_is_settled_by_the_heartbeat_count(tmp_path):
+    """Frames 1-3 NO_ACK; the device's count later says 1 fired and 2 did not (in separate flushes).
+    Nothing else overrides a final status: a LATE frame stays LATE, and 3 stays NO_ACK."""
+    src = FakeOutcomeSource()
+    ring, log = _log(tmp_path, src)
+    for k in range(5):
+        _fill(ring, k, pulse_status=PulseStatus.SENT)
+    src.missing = [(1, PulseStatus.NO_ACK), (2, PulseStatus.NO_ACK), (3, PulseStatus.NO_ACK), (4, PulseStatus.LATE)]
+    log.flush()
+    src.missing = [(1, PulseStatus.FIRED), (2, PulseStatus.NO_EDGE), (4, PulseStatus.NO_EDGE)]
+    log.flush()
+    log.close()
+    status = [PulseStatus(int(x)) for x in read_frames(tmp_path / "s.sqlite")["pulse_status"]]
+    assert status == [PulseStatus.SENT, PulseStatus.FIRED, PulseStatus.NO_EDGE, PulseStatus.NO_ACK,
+                      PulseStatus.LATE]
+
+
 @pytest.mark.timing_sensitive
 def test_background_thread_flushes_while_the_log_is_open(tmp_path):
     """The writer thread commits on its own (no close, no explicit flush): a reader sees the rows.
