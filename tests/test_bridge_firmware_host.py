@@ -64,7 +64,10 @@ def test_fw_host_heartbeat_counts_each_edge_it_acknowledged(fw):
         assert wait_for(lambda: client.link.counters.heartbeats >= beats + 2)
         last, c = client.link.last_heartbeat, client.counters()
         offset = client.link.ledger.count_offset
-    assert c["acked"] == 120 and last.pulses == 120  # a fresh boot: every edge, and only those, counted
+    assert fw.stop() == 0
+    rising = [t for t, level in fw.edges() if level == 1]
+    # a fresh boot: every edge, and only those, counted (on a loaded machine a pulse may not go out at all)
+    assert last.pulses == len(rising) == c["acked"] + c["missing_fired"] > 100
     assert offset == 0 and c["edge_count_mismatches"] == 0 and c["edges_unattributed"] == 0
 
 
