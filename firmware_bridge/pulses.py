@@ -282,11 +282,7 @@ class PulseLedger:
         for k, (u32, frame, old) in enumerate(self._unknown):
             if u32 == frame_id:
                 del self._unknown[k]
-                self.counts[old] -= 1
-                self.counts[status] += 1
-                self.revised += 1
-                if status is not PulseStatus.ACKED:
-                    self.missing.append(MissingPulse(frame, status))
+                self._recount(frame, old, status)
                 return frame
         return -1
 
@@ -369,9 +365,15 @@ class PulseLedger:
 
     def _revise_no_ack(self, frame: int, status: PulseStatus) -> None:
         """A kept NO_ACK pulse is FIRED or NO_EDGE after all (reported again through :attr:`missing`)."""
-        self.counts[PulseStatus.NO_ACK] -= 1
-        self.counts[status] += 1
-        self.revised += 1
+        self._recount(frame, PulseStatus.NO_ACK, status)
         if status is PulseStatus.FIRED:
             self._conn_fired += 1
-        self.missing.append(MissingPulse(frame, status))
+
+    def _recount(self, frame: int, old: PulseStatus, new: PulseStatus) -> None:
+        """A resolved pulse turned out ``new``, not ``old``: the counts follow; all but ACKED are reported
+        again through :attr:`missing` (an ACKED one through the caller's ACK record)."""
+        self.counts[old] -= 1
+        self.counts[new] += 1
+        self.revised += 1
+        if new is not PulseStatus.ACKED:
+            self.missing.append(MissingPulse(frame, new))
